@@ -1,0 +1,34 @@
+//! `cell_runtime`: the plumbing every robotcell process uses.
+//!
+//! - [`node`]: one iceoryx2 node per process, under the cell's own root path and prefix;
+//! - [`ports`]: typed publishers and readers opened from the stream table;
+//! - [`liveness`]: finding and cleaning up dead nodes;
+//! - [`config`]: TOML files into typed, checked structs, with errors that name file and key;
+//! - [`rt`]: mlockall, SCHED_FIFO, pre-faulting, an absolute-deadline periodic timer;
+//! - [`signals`], [`notify`], [`clock`]: SIGINT/SIGTERM, sd_notify, CLOCK_MONOTONIC.
+//!
+//! A process writes, in its `main.rs`:
+//!
+//! ```no_run
+//! use cell_runtime::{clock::monotonic_ns, node::{CellNode, IpcSettings}};
+//! use shared_types::streams;
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let settings = IpcSettings::new("/tmp/robotcell-doc/", "doc_")?;
+//! let node = CellNode::create("example", &settings)?;
+//! let mut state = node.latest(&streams::ROBOT_STATE, streams::ROBOT_STATE.spec.staleness_budget_ns())?;
+//! if state.poll(monotonic_ns()).is_fresh() {
+//!     println!("q = {:?}", state.sample().map(|s| s.q));
+//! }
+//! # Ok(())
+//! # }
+//! ```
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod config;
+pub mod liveness;
+pub mod node;
+pub mod notify;
+pub mod ports;
+pub mod rt;
+pub mod signals;

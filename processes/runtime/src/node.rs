@@ -1,0 +1,181 @@
+//! Nodes: one iceoryx2 node per process, under the cell's own root path and prefix.
+//!
+//! [`IpcSettings`] decides where the cell's shared state lives: command line first, then the
+//! environment (`ROBOTCELL_IOX_ROOT`, `ROBOTCELL_IOX_PREFIX`), then `[ipc]` of cell.toml, then
+//! the defaults. Two cells, or two tests, with different settings never see each other.
+
+use iceoryx2::config::Config as IoxConfig;
+use iceoryx2::prelude::*;
+use shared_types::config::{check_ipc_prefix, check_ipc_root, ConfigError, IpcConfig};
+
+/// Environment variable that overrides the iceoryx2 root path.
+pub const ENV_ROOT: &str = "ROBOTCELL_IOX_ROOT";
+/// Environment variable that overrides the iceoryx2 prefix.
+pub const ENV_PREFIX: &str = "ROBOTCELL_IOX_PREFIX";
+/// Root path when nothing else says.
+pub const DEFAULT_ROOT: &str = "/tmp/robotcell/";
+/// Prefix when nothing else says.
+pub const DEFAULT_PREFIX: &str = "rc_";
+
+/// Where one cell's iceoryx2 state lives.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcSettings {
+    /// Root directory of node and service files, ending in `/`.
+    pub root_path: String,
+    /// Prefix of every shared-memory file.
+    pub prefix: String,
+}
+
+impl IpcSettings {
+    /// Resolves command line > environment > config > defaults, and checks the result.
+    pub fn resolve(
+        cli_root: Option<&str>,
+        cli_prefix: Option<&str>,
+        config: Option<&IpcConfig>,
+    ) -> Result<IpcSettings, ConfigError> {
+        let env_root = std::env::var(ENV_ROOT).ok();
+        let env_prefix = std::env::var(ENV_PREFIX).ok();
+        let root = cli_root
+            .map(str::to_string)
+            .or(env_root)
+            .or_else(|| config.map(|c| c.root_path.clone()))
+            .unwrap_or_else(|| DEFAULT_ROOT.to_string());
+        let prefix = cli_prefix
+            .map(str::to_string)
+            .or(env_prefix)
+            .or_else(|| config.map(|c| c.prefix.clone()))
+            .unwrap_or_else(|| DEFAULT_PREFIX.to_string());
+        IpcSettings::new(&root, &prefix)
+    }
+
+    /// Checked settings from explicit values.
+    pub fn new(root_path: &str, prefix: &str) -> Result<IpcSettings, ConfigError> {
+        check_ipc_root("ipc.root_path", root_path)?;
+        check_ipc_prefix("ipc.prefix", prefix)?;
+        let mut root_path = root_path.to_string();
+        if !root_path.ends_with('/') {
+            root_path.push('/');
+        }
+        Ok(IpcSettings {
+            root_path,
+            prefix: prefix.to_string(),
+        })
+    }
+
+    /// The iceoryx2 configuration for these settings.
+    pub fn iceoryx_config(&self) -> Result<IoxConfig, NodeCreateError> {
+        let mut config = IoxConfig::default();
+        let root = Path::new(self.root_path.as_bytes())
+            .map_err(|_| NodeCreateError::BadSettings("root path"))?;
+        config.global.set_root_path(&root);
+        config.global.prefix = FileName::new(self.prefix.as_bytes())
+            .map_err(|_| NodeCreateError::BadSettings("prefix"))?;
+        Ok(config)
+    }
+}
+
+/// Why a node could not be created.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeCreateError {
+    /// The node name is not a valid iceoryx2 node name.
+    #[error("invalid node name {0:?}")]
+    BadName(String),
+    /// The root path or prefix is not acceptable to iceoryx2.
+    #[error("the {0} is not acceptable to iceoryx2")]
+    BadSettings(&'static str),
+    /// The root directory could not be created.
+    #[error("cannot create the iceoryx2 root {path}: {source}")]
+    Root {
+        /// The root path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// iceoryx2 refused to create the node.
+    #[error("iceoryx2 could not create node {name:?}: {reason}")]
+    Iceoryx {
+        /// The node name.
+        name: String,
+        /// iceoryx2's error, as text.
+        reason: String,
+    },
+}
+
+/// The one iceoryx2 node of a process. Ports come from [`crate::ports`].
+#[derive(Debug)]
+pub struct CellNode {
+    pub(crate) node: Node<ipc::Service>,
+    pub(crate) settings: IpcSettings,
+    name: String,
+}
+
+impl CellNode {
+    /// Creates the node `name` (e.g. `camera`) under `settings`. Creating a node also cleans
+    /// up the resources of dead nodes, so a restarted process needs no manual cleanup.
+    pub fn create(name: &str, settings: &IpcSettings) -> Result<CellNode, NodeCreateError> {
+        quiet_iceoryx_logs();
+        std::fs::create_dir_all(&settings.root_path).map_err(|source| NodeCreateError::Root {
+            path: settings.root_path.clone(),
+            source,
+        })?;
+        let config = settings.iceoryx_config()?;
+        let node_name = NodeName::new(name).map_err(|_| NodeCreateError::BadName(name.into()))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| NodeCreateError::Iceoryx {
+                name: name.into(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok(CellNode {
+            node,
+            settings: settings.clone(),
+            name: name.to_string(),
+        })
+    }
+
+    /// The node's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The settings it was created with.
+    pub fn settings(&self) -> &IpcSettings {
+        &self.settings
+    }
+}
+
+/// iceoryx2 logs at Info by default; the cell wants its warnings only, unless `IOX2_LOG_LEVEL`
+/// says otherwise.
+fn quiet_iceoryx_logs() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn explicit_settings_are_checked_and_normalised() {
+        let s = IpcSettings::new("/tmp/rc-test", "t_1").unwrap();
+        assert_eq!(s.root_path, "/tmp/rc-test/");
+        assert!(IpcSettings::new("tmp", "p").is_err());
+        assert_eq!(
+            IpcSettings::new("/tmp/x", "a b").unwrap_err().key,
+            "ipc.prefix"
+        );
+    }
+
+    #[test]
+    fn the_command_line_wins_over_the_config() {
+        let config = IpcConfig {
+            root_path: "/run/robotcell/iox/".into(),
+            prefix: "cell_".into(),
+        };
+        let s = IpcSettings::resolve(Some("/tmp/cli/"), Some("cli_"), Some(&config)).unwrap();
+        assert_eq!(s, IpcSettings::new("/tmp/cli/", "cli_").unwrap());
+    }
+}

@@ -1,0 +1,464 @@
+//! The typed cell configuration, `deploy/config/cell.toml`: calibration, tuning, budgets.
+//!
+//! Every section denies unknown keys, and [`CellConfig::check`] rejects values that parse but
+//! make no sense (a NaN, a negative budget, a rotation that is not one). Errors name the key
+//! as a dotted path, e.g. `calibration.camera_in_flange.rotation`. Loading from a file (and
+//! naming the file) is `cell_runtime::config`'s job.
+
+use crate::streams;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Tolerance of the orthonormality and determinant checks on rotations.
+pub const ROTATION_TOLERANCE: f64 = 1e-6;
+
+/// A configuration value that parses but is wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key}: {problem}")]
+pub struct ConfigError {
+    /// Dotted path of the key, e.g. `streams."robot/state".staleness_budget_ms`.
+    pub key: String,
+    /// What is wrong with it.
+    pub problem: String,
+}
+
+impl ConfigError {
+    /// An error at `key`.
+    pub fn new(key: impl Into<String>, problem: impl Into<String>) -> Self {
+        ConfigError {
+            key: key.into(),
+            problem: problem.into(),
+        }
+    }
+}
+
+/// A file section that can check its values; `key` is the section's dotted path.
+pub trait CheckConfig {
+    /// Returns the first wrong value found.
+    fn check(&self, key: &str) -> Result<(), ConfigError>;
+}
+
+/// Checks that `value` is finite and within `[min, max]`.
+pub fn check_number(key: &str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
+    if !value.is_finite() {
+        return Err(ConfigError::new(
+            key,
+            format!("{value} is not a finite number"),
+        ));
+    }
+    if value < min || value > max {
+        return Err(ConfigError::new(
+            key,
+            format!("{value} is outside [{min}, {max}]"),
+        ));
+    }
+    Ok(())
+}
+
+fn join(key: &str, field: &str) -> String {
+    if key.is_empty() {
+        field.to_string()
+    } else {
+        format!("{key}.{field}")
+    }
+}
+
+/// A rigid transform `a_T_b`: rotation rows and translation [m].
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseConfig {
+    /// Translation [m].
+    pub translation: [f64; 3],
+    /// Rotation matrix, row by row; must be orthonormal with determinant +1.
+    pub rotation: [[f64; 3]; 3],
+}
+
+impl CheckConfig for PoseConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        let tkey = join(key, "translation");
+        for (i, &t) in self.translation.iter().enumerate() {
+            check_number(&format!("{tkey}[{i}]"), t, -10.0, 10.0)?;
+        }
+        check_rotation(&join(key, "rotation"), &self.rotation)
+    }
+}
+
+/// Checks that `r` is a proper rotation: finite, R R^T = I and det R = +1.
+pub fn check_rotation(key: &str, r: &[[f64; 3]; 3]) -> Result<(), ConfigError> {
+    for (i, row) in r.iter().enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            check_number(
+                &format!("{key}[{i}][{j}]"),
+                v,
+                -1.0 - ROTATION_TOLERANCE,
+                1.0 + ROTATION_TOLERANCE,
+            )?;
+        }
+    }
+    let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    for i in 0..3 {
+        for j in 0..3 {
+            let expected = if i == j { 1.0 } else { 0.0 };
+            let got = dot(&r[i], &r[j]);
+            if (got - expected).abs() > ROTATION_TOLERANCE {
+                return Err(ConfigError::new(
+                    key,
+                    format!("not orthonormal: row {i} . row {j} = {got:.9}, expected {expected}"),
+                ));
+            }
+        }
+    }
+    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+        + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+    if (det - 1.0).abs() > ROTATION_TOLERANCE {
+        return Err(ConfigError::new(
+            key,
+            format!("determinant is {det:.9}, a rotation has +1"),
+        ));
+    }
+    Ok(())
+}
+
+/// `[cell]`: which cell this is.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellSection {
+    /// A name for logs and recordings.
+    pub name: String,
+}
+
+/// `[ipc]`: where this cell's iceoryx2 state lives. The command line and the environment
+/// (`ROBOTCELL_IOX_ROOT`, `ROBOTCELL_IOX_PREFIX`) override it.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct IpcConfig {
+    /// Absolute directory of the iceoryx2 root (node and service files).
+    pub root_path: String,
+    /// Prefix of every shared-memory file, so two cells on one machine never collide.
+    pub prefix: String,
+}
+
+/// Longest iceoryx2 prefix we accept (it becomes part of file names in /dev/shm).
+pub const MAX_PREFIX_LEN: usize = 32;
+
+impl CheckConfig for IpcConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        check_ipc_root(&join(key, "root_path"), &self.root_path)?;
+        check_ipc_prefix(&join(key, "prefix"), &self.prefix)
+    }
+}
+
+/// Checks an iceoryx2 root path: absolute, no `..`, at most 200 bytes.
+pub fn check_ipc_root(key: &str, root: &str) -> Result<(), ConfigError> {
+    if !root.starts_with('/') || root.split('/').any(|c| c == "..") || root.len() > 200 {
+        return Err(ConfigError::new(
+            key,
+            format!("{root:?} must be an absolute path without '..'"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks an iceoryx2 prefix: 1 to 32 of `[A-Za-z0-9_-]`.
+pub fn check_ipc_prefix(key: &str, prefix: &str) -> Result<(), ConfigError> {
+    let ok = (1..=MAX_PREFIX_LEN).contains(&prefix.len())
+        && prefix
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if !ok {
+        return Err(ConfigError::new(
+            key,
+            format!("{prefix:?} must be 1 to 32 of [A-Za-z0-9_-]"),
+        ));
+    }
+    Ok(())
+}
+
+/// `[streams."name"]`: per-stream tuning of the table's defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamTuning {
+    /// Staleness budget [ms], replacing the table's default.
+    pub staleness_budget_ms: f64,
+}
+
+/// `[camera]`: the pinhole intrinsics the perception processes assume (coarse, like E_T_C).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Focal length along x [px].
+    pub fx: f64,
+    /// Focal length along y [px].
+    pub fy: f64,
+    /// Principal point x [px].
+    pub cx: f64,
+    /// Principal point y [px].
+    pub cy: f64,
+}
+
+impl CheckConfig for CameraConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        use crate::samples::{IMAGE_HEIGHT, IMAGE_WIDTH};
+        check_number(&join(key, "fx"), self.fx, 1.0, 1e5)?;
+        check_number(&join(key, "fy"), self.fy, 1.0, 1e5)?;
+        check_number(&join(key, "cx"), self.cx, 0.0, IMAGE_WIDTH as f64)?;
+        check_number(&join(key, "cy"), self.cy, 0.0, IMAGE_HEIGHT as f64)
+    }
+}
+
+/// `[calibration]`: the cell's (coarse) extrinsics.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// E_T_C: the camera frame C in the flange frame E.
+    pub camera_in_flange: PoseConfig,
+    /// E_T_tool: the tool tip frame (z along the tool axis) in the flange frame E.
+    pub tool_in_flange: PoseConfig,
+    /// B_T_K: the Kinect frame K in the robot base frame B.
+    pub kinect_in_base: PoseConfig,
+}
+
+impl CheckConfig for CalibrationConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        self.camera_in_flange
+            .check(&join(key, "camera_in_flange"))?;
+        self.tool_in_flange.check(&join(key, "tool_in_flange"))?;
+        self.kinect_in_base.check(&join(key, "kinect_in_base"))
+    }
+}
+
+/// `[flank]`: the known flank plane, perpendicular to base Y (paper, section III).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlankConfig {
+    /// Signed distance of the flank surface from the base origin along base +Y [m].
+    pub distance_m: f64,
+}
+
+impl CheckConfig for FlankConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        check_number(&join(key, "distance_m"), self.distance_m, -2.0, 2.0)?;
+        if self.distance_m.abs() < 0.1 {
+            return Err(ConfigError::new(
+                join(key, "distance_m"),
+                "the flank cannot pass through the robot base",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `[controller]`: the RT process's scheduling.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Loop rate [Hz].
+    pub rate_hz: f64,
+    /// SCHED_FIFO priority of the control thread (1-98), where permitted.
+    pub rt_priority: i32,
+}
+
+impl CheckConfig for ControllerConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        check_number(&join(key, "rate_hz"), self.rate_hz, 1.0, 10_000.0)?;
+        check_number(
+            &join(key, "rt_priority"),
+            self.rt_priority.into(),
+            1.0,
+            98.0,
+        )
+    }
+}
+
+/// The role of a launched process, which decides its restart policy (DESIGN section 2.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProcessRole {
+    /// Camera, Kinect, screw vision: restarted whenever they exit.
+    Perception,
+    /// The supervisor: restarted whenever it exits; the controller halts meanwhile.
+    Supervisor,
+    /// The RT controller: never restarted by the launcher and never tied to perception.
+    Controller,
+    /// The robot stand-in or driver: its exit ends the run.
+    Robot,
+}
+
+/// `[[launcher.process]]`: one process `cell run` starts.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessConfig {
+    /// Name in logs; unique.
+    pub name: String,
+    /// Executable, relative to the directory of the `cell` binary unless absolute.
+    pub binary: String,
+    /// Arguments, before the ones the launcher adds (config, IPC root and prefix).
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Restart policy.
+    pub role: ProcessRole,
+}
+
+/// `[launcher]`: how `cell run` supervises the cell, in systemd's terms.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LauncherConfig {
+    /// Delay before a restart [ms] (RestartSec).
+    pub restart_delay_ms: u64,
+    /// Most starts of one process within the interval before it is given up (StartLimitBurst).
+    pub start_limit_burst: u32,
+    /// The interval of the start limit [s] (StartLimitIntervalSec).
+    pub start_limit_interval_s: f64,
+    /// Time a child gets between SIGTERM and SIGKILL [ms] (TimeoutStopSec).
+    pub stop_timeout_ms: u64,
+    /// The processes, started in this order.
+    #[serde(default, rename = "process")]
+    pub processes: Vec<ProcessConfig>,
+}
+
+impl CheckConfig for LauncherConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        check_number(
+            &join(key, "restart_delay_ms"),
+            self.restart_delay_ms as f64,
+            0.0,
+            60_000.0,
+        )?;
+        check_number(
+            &join(key, "start_limit_burst"),
+            self.start_limit_burst.into(),
+            1.0,
+            1000.0,
+        )?;
+        check_number(
+            &join(key, "start_limit_interval_s"),
+            self.start_limit_interval_s,
+            0.1,
+            3600.0,
+        )?;
+        check_number(
+            &join(key, "stop_timeout_ms"),
+            self.stop_timeout_ms as f64,
+            1.0,
+            600_000.0,
+        )?;
+        for (i, p) in self.processes.iter().enumerate() {
+            let pkey = format!("{key}.process[{i}]");
+            if p.name.is_empty() || p.binary.is_empty() {
+                return Err(ConfigError::new(pkey, "name and binary must not be empty"));
+            }
+            if self.processes[..i].iter().any(|o| o.name == p.name) {
+                return Err(ConfigError::new(
+                    join(&pkey, "name"),
+                    format!("{:?} is used twice", p.name),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The whole of `cell.toml`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellConfig {
+    /// `[cell]`.
+    pub cell: CellSection,
+    /// `[ipc]`.
+    pub ipc: IpcConfig,
+    /// `[streams."name"]`, keyed by stream name.
+    #[serde(default)]
+    pub streams: BTreeMap<String, StreamTuning>,
+    /// `[camera]`.
+    pub camera: CameraConfig,
+    /// `[calibration]`.
+    pub calibration: CalibrationConfig,
+    /// `[flank]`.
+    pub flank: FlankConfig,
+    /// `[controller]`.
+    pub controller: ControllerConfig,
+    /// `[launcher]`.
+    pub launcher: LauncherConfig,
+}
+
+impl CheckConfig for CellConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        self.ipc.check(&join(key, "ipc"))?;
+        for (name, tuning) in &self.streams {
+            let skey = join(key, &format!("streams.{name:?}"));
+            let Some(spec) = streams::find(name) else {
+                let known: Vec<&str> = streams::STREAMS.iter().map(|s| s.name).collect();
+                return Err(ConfigError::new(
+                    skey,
+                    format!("no such stream; known: {}", known.join(", ")),
+                ));
+            };
+            let period_ms = 1e3 / spec.rate_hz;
+            let budget_key = join(&skey, "staleness_budget_ms");
+            check_number(&budget_key, tuning.staleness_budget_ms, period_ms, 10_000.0)?;
+        }
+        self.camera.check(&join(key, "camera"))?;
+        self.calibration.check(&join(key, "calibration"))?;
+        self.flank.check(&join(key, "flank"))?;
+        self.controller.check(&join(key, "controller"))?;
+        self.launcher.check(&join(key, "launcher"))
+    }
+}
+
+impl CellConfig {
+    /// The staleness budget of a stream [ns]: the config's tuning, else the table's default.
+    pub fn staleness_budget_ns(&self, spec: &streams::StreamSpec) -> Option<u64> {
+        match self.streams.get(spec.name) {
+            Some(t) => Some((t.staleness_budget_ms * 1e6).round() as u64),
+            None => spec.staleness_budget_ns(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const IDENTITY: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+    #[test]
+    fn rotations_must_be_proper() {
+        assert!(check_rotation("r", &IDENTITY).is_ok());
+        let c = 30f64.to_radians().cos();
+        let s = 30f64.to_radians().sin();
+        assert!(check_rotation("r", &[[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).is_ok());
+        let skewed = [[1.0, 0.01, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let e = check_rotation("calibration.x.rotation", &skewed).unwrap_err();
+        assert_eq!(e.key, "calibration.x.rotation");
+        assert!(e.problem.contains("orthonormal"), "{e}");
+        let mirror = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]];
+        assert!(check_rotation("r", &mirror)
+            .unwrap_err()
+            .problem
+            .contains("determinant"));
+        let nan = [[f64::NAN, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        assert_eq!(check_rotation("r", &nan).unwrap_err().key, "r[0][0]");
+    }
+
+    #[test]
+    fn numbers_name_their_key() {
+        let e = check_number("controller.rate_hz", f64::INFINITY, 1.0, 2.0).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "controller.rate_hz: inf is not a finite number"
+        );
+        assert!(check_number("k", 3.0, 1.0, 2.0).is_err());
+        assert!(check_number("k", 1.5, 1.0, 2.0).is_ok());
+    }
+
+    #[test]
+    fn ipc_names_are_checked() {
+        assert!(check_ipc_root("r", "/tmp/robotcell/").is_ok());
+        assert!(check_ipc_root("r", "relative/").is_err());
+        assert!(check_ipc_root("r", "/tmp/../etc/").is_err());
+        assert!(check_ipc_prefix("p", "rc_test-1").is_ok());
+        assert!(check_ipc_prefix("p", "").is_err());
+        assert!(check_ipc_prefix("p", "a/b").is_err());
+    }
+}

@@ -1,0 +1,588 @@
+//! The fixed-layout payloads of every stream (DESIGN section 1).
+//!
+//! Each payload is `#[repr(C)]`, bytemuck [`Pod`](bytemuck::Pod) (so it has no hidden padding)
+//! and iceoryx2 `ZeroCopySend`. Its `#[type_name]` ends in a layout version: a process built
+//! against another layout gets `IncompatibleTypes` instead of misreading bytes. Bump the version
+//! whenever a field changes.
+//!
+//! All times are CLOCK_MONOTONIC nanoseconds, all lengths metres, all angles radians.
+
+use bytemuck::{Pod, Zeroable};
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Number of LWR IV joints.
+pub const JOINTS: usize = 7;
+/// Camera image width [px].
+pub const IMAGE_WIDTH: usize = 1024;
+/// Camera image height [px].
+pub const IMAGE_HEIGHT: usize = 768;
+/// Bytes of one mono8 camera frame.
+pub const IMAGE_BYTES: usize = IMAGE_WIDTH * IMAGE_HEIGHT;
+/// Joints of a Kinect (OpenNI/NiTE) skeleton.
+pub const SKELETON_JOINTS: usize = 15;
+/// Capacity of the hole tables (vision and truth).
+pub const MAX_HOLES: usize = 32;
+
+/// The header every sample starts with.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.SampleHeader.v1")]
+pub struct SampleHeader {
+    /// Per-publisher sequence number, starting at 0 and moving forward by one per sample.
+    pub sequence: u64,
+    /// When the data was captured or computed [ns, CLOCK_MONOTONIC].
+    pub source_time_ns: u64,
+    /// When the sample was handed to iceoryx2 [ns, CLOCK_MONOTONIC].
+    pub publish_time_ns: u64,
+}
+
+/// A payload that travels on a stream: it starts with a [`SampleHeader`] and can check itself.
+/// Validation (finiteness, ranges, enums) comes from [`crate::validate::Validate`].
+pub trait Payload: Pod + ZeroCopySend + crate::validate::Validate + core::fmt::Debug {
+    /// The common header.
+    fn header(&self) -> &SampleHeader;
+    /// The common header, for the publisher to stamp.
+    fn header_mut(&mut self) -> &mut SampleHeader;
+}
+
+macro_rules! impl_payload {
+    ($t:ty) => {
+        impl Payload for $t {
+            fn header(&self) -> &SampleHeader {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut SampleHeader {
+                &mut self.header
+            }
+        }
+    };
+}
+
+/// Bits of [`RobotState::status`].
+pub mod robot_status {
+    /// The robot side saw no fresh command within its watchdog budget and stopped by itself.
+    pub const LINK_LOST: u32 = 1 << 0;
+    /// A command broke a joint, velocity or acceleration limit; the robot side clamped it.
+    pub const LIMIT_VIOLATION: u32 = 1 << 1;
+    /// The robot side is stopping or standing still on its own.
+    pub const SELF_STOPPED: u32 = 1 << 2;
+    /// Every bit defined so far.
+    pub const ALL: u32 = LINK_LOST | LIMIT_VIOLATION | SELF_STOPPED;
+}
+
+/// robot/state: the measured joint state, published by world_sim or a robot driver at 1 kHz.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.RobotState.v1")]
+pub struct RobotState {
+    /// Common header; source time is the measurement instant.
+    pub header: SampleHeader,
+    /// Measured joint positions [rad].
+    pub q: [f64; JOINTS],
+    /// Measured joint velocities [rad/s].
+    pub q_dot: [f64; JOINTS],
+    /// [`robot_status`] bits.
+    pub status: u32,
+    /// Number of limit-violation fault events since start.
+    pub fault_events: u32,
+    /// Sequence of the last command applied, or `u64::MAX` before the first.
+    pub last_command_sequence: u64,
+}
+impl_payload!(RobotState);
+
+/// Modes of the paper (Fig. 2), carried by commands, modes and status.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Mode {
+    /// Halting, eq. 8: q_dot = 0, waiting for perception.
+    Halt = 0,
+    /// Hand approaching (HA), eqs. 9-15.
+    HandApproach = 1,
+    /// Screw approaching (SA), eqs. 16-23.
+    ScrewApproach = 2,
+    /// Collaborative tightening (CT), eqs. 24-27.
+    CollaborativeTightening = 3,
+}
+
+impl Mode {
+    /// Every mode, in wire order.
+    pub const ALL: [Mode; 4] = [
+        Mode::Halt,
+        Mode::HandApproach,
+        Mode::ScrewApproach,
+        Mode::CollaborativeTightening,
+    ];
+    /// Decodes a wire value.
+    pub fn from_wire(value: u32) -> Option<Mode> {
+        Mode::ALL.get(value as usize).copied()
+    }
+    /// The paper's abbreviation.
+    pub fn short_name(self) -> &'static str {
+        match self {
+            Mode::Halt => "Halt",
+            Mode::HandApproach => "HA",
+            Mode::ScrewApproach => "SA",
+            Mode::CollaborativeTightening => "CT",
+        }
+    }
+}
+
+/// Bits of [`RobotCommand::flags`].
+pub mod command_flags {
+    /// The controller is fault-halted (latched); the command is its jerk-limited stop.
+    pub const FAULT_HALT: u32 = 1 << 0;
+    /// Every bit defined so far.
+    pub const ALL: u32 = FAULT_HALT;
+}
+
+/// robot/command: the joint command, published by the controller at 1 kHz.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.RobotCommand.v1")]
+pub struct RobotCommand {
+    /// Common header; source time is the tick that computed the command.
+    pub header: SampleHeader,
+    /// Commanded joint positions [rad].
+    pub q: [f64; JOINTS],
+    /// Commanded joint velocities [rad/s].
+    pub q_dot: [f64; JOINTS],
+    /// Commanded joint accelerations [rad/s^2].
+    pub q_ddot: [f64; JOINTS],
+    /// The [`Mode`] the controller ran, as its wire value.
+    pub mode: u32,
+    /// [`command_flags`] bits.
+    pub flags: u32,
+}
+impl_payload!(RobotCommand);
+
+/// Pixel encodings of [`CameraImage::encoding`].
+pub mod encoding {
+    /// 8-bit grey, one byte per pixel.
+    pub const MONO8: u32 = 1;
+}
+
+/// camera/image: one 1024x768 mono8 frame with the joint state at capture.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.CameraImage.v1")]
+pub struct CameraImage {
+    /// Common header; source time is the capture instant.
+    pub header: SampleHeader,
+    /// Joint positions at capture [rad], for projecting image points into frame B.
+    pub q_at_capture: [f64; JOINTS],
+    /// Width [px]; must equal [`IMAGE_WIDTH`].
+    pub width: u32,
+    /// Height [px]; must equal [`IMAGE_HEIGHT`].
+    pub height: u32,
+    /// Pixel encoding ([`encoding`]).
+    pub encoding: u32,
+    /// Bytes per row; must equal the width for mono8.
+    pub stride: u32,
+    /// Row-major pixels.
+    pub pixels: [u8; IMAGE_BYTES],
+}
+impl_payload!(CameraImage);
+
+/// Joints of [`KinectSkeleton::joints`], in the OpenNI/NiTE order.
+#[repr(usize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[allow(missing_docs)]
+pub enum SkeletonJoint {
+    Head = 0,
+    Neck,
+    Torso,
+    LeftShoulder,
+    LeftElbow,
+    LeftHand,
+    RightShoulder,
+    RightElbow,
+    RightHand,
+    LeftHip,
+    LeftKnee,
+    LeftFoot,
+    RightHip,
+    RightKnee,
+    RightFoot,
+}
+
+/// kinect/skeleton: one tracked user, in the Kinect frame K.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.KinectSkeleton.v1")]
+pub struct KinectSkeleton {
+    /// Common header; source time is the Kinect capture instant.
+    pub header: SampleHeader,
+    /// Joint positions in frame K [m], indexed by [`SkeletonJoint`].
+    pub joints: [[f64; 3]; SKELETON_JOINTS],
+    /// Per-joint confidence in [0, 1].
+    pub confidence: [f32; SKELETON_JOINTS],
+    /// 1 while a user is tracked, else 0 (then the joints mean nothing).
+    pub tracked: u32,
+    /// The tracker's user id; a change means a new (possibly wrong) track.
+    pub user_id: u32,
+    /// Explicit padding, always 0.
+    pub reserved: u32,
+}
+impl_payload!(KinectSkeleton);
+
+/// States of a hole, in [`Hole::state`] and [`TruthHole::state`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoleState {
+    /// No screw yet.
+    Empty = 0,
+    /// A screw was inserted and not yet tightened.
+    Inserted = 1,
+    /// The screw was touched or tightened; never a target again.
+    Tightened = 2,
+    /// The tool hides the hole in the image.
+    Occluded = 3,
+}
+
+impl HoleState {
+    /// Decodes a wire value.
+    pub fn from_wire(value: u32) -> Option<HoleState> {
+        [Self::Empty, Self::Inserted, Self::Tightened, Self::Occluded]
+            .get(value as usize)
+            .copied()
+    }
+}
+
+/// One row of the vision hole table.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.Hole.v1")]
+pub struct Hole {
+    /// Stable id, kept while the camera moves.
+    pub id: u32,
+    /// [`HoleState`] wire value.
+    pub state: u32,
+    /// Hole centre in frame B [m].
+    pub base_position: [f64; 3],
+    /// Centroid in the image [px].
+    pub image_point: [f64; 2],
+    /// Normalised correlation of the hole patch with the previous image, in [-1, 1].
+    pub correlation: f64,
+}
+
+/// vision/screws: the hole table, one per processed image.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.ScrewTable.v1")]
+pub struct ScrewTable {
+    /// Common header; source time is the capture instant of the image.
+    pub header: SampleHeader,
+    /// Sequence of the camera/image sample this table was computed from.
+    pub image_sequence: u64,
+    /// Joint positions at capture [rad].
+    pub q_at_capture: [f64; JOINTS],
+    /// Number of valid rows in `holes`.
+    pub hole_count: u32,
+    /// Index into `holes` of the newest untightened screw, or -1.
+    pub target: i32,
+    /// Rows; only the first `hole_count` mean anything.
+    pub holes: [Hole; MAX_HOLES],
+}
+impl_payload!(ScrewTable);
+
+/// Why the supervisor is in its mode, in [`SupervisorMode::reason`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[allow(missing_docs)]
+pub enum TransitionReason {
+    Startup = 0,
+    HandSeen = 1,
+    HandLost = 2,
+    ScrewSeen = 3,
+    ScrewLost = 4,
+    ScrewReached = 5,
+    TighteningDone = 6,
+    ControllerHalted = 7,
+}
+
+impl TransitionReason {
+    /// Decodes a wire value.
+    pub fn from_wire(value: u32) -> Option<TransitionReason> {
+        use TransitionReason::*;
+        [
+            Startup,
+            HandSeen,
+            HandLost,
+            ScrewSeen,
+            ScrewLost,
+            ScrewReached,
+            TighteningDone,
+            ControllerHalted,
+        ]
+        .get(value as usize)
+        .copied()
+    }
+}
+
+/// supervisor/mode: the mode the controller must run, at 100 Hz and on every change.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.SupervisorMode.v1")]
+pub struct SupervisorMode {
+    /// Common header.
+    pub header: SampleHeader,
+    /// [`Mode`] wire value.
+    pub mode: u32,
+    /// [`TransitionReason`] of the last change.
+    pub reason: u32,
+    /// Number of transitions so far; moves on every change.
+    pub transition_count: u64,
+    /// When the current mode began [ns].
+    pub mode_since_ns: u64,
+    /// HA target: the validated hand point in frame B [m].
+    pub hand_point: [f64; 3],
+    /// SA/CT target: the hole id, or -1.
+    pub target_hole: i32,
+    /// Explicit padding, always 0.
+    pub reserved: u32,
+}
+impl_payload!(SupervisorMode);
+
+/// Why the controller latched a fault halt, in [`ControllerStatus::halt_reason`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[allow(missing_docs)]
+pub enum HaltReason {
+    None = 0,
+    RobotStateStale = 1,
+    SupervisorSilent = 2,
+    VisionStale = 3,
+    KinectStale = 4,
+    InvalidInput = 5,
+    LimitViolation = 6,
+    OtgError = 7,
+    Terminated = 8,
+    RobotLinkLost = 9,
+}
+
+impl HaltReason {
+    /// Decodes a wire value.
+    pub fn from_wire(value: u32) -> Option<HaltReason> {
+        use HaltReason::*;
+        [
+            None,
+            RobotStateStale,
+            SupervisorSilent,
+            VisionStale,
+            KinectStale,
+            InvalidInput,
+            LimitViolation,
+            OtgError,
+            Terminated,
+            RobotLinkLost,
+        ]
+        .get(value as usize)
+        .copied()
+    }
+}
+
+/// Buckets of the wake-up latency histogram: bucket i counts latencies in [2^i, 2^(i+1)) us,
+/// bucket 0 also counts everything under 1 us, the last also everything above.
+pub const LATENCY_BUCKETS: usize = 16;
+
+/// controller/status: what the controller runs and how its loop keeps time, at 1 kHz.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.ControllerStatus.v1")]
+pub struct ControllerStatus {
+    /// Common header.
+    pub header: SampleHeader,
+    /// [`Mode`] the controller ran this tick.
+    pub mode: u32,
+    /// [`HaltReason`] of the latched fault halt, or 0.
+    pub halt_reason: u32,
+    /// 1 while a fault halt is latched.
+    pub halt_latched: u32,
+    /// Hole id being approached or tightened, or -1.
+    pub target_hole: i32,
+    /// Task error e = s - s* of the running task.
+    pub task_error: [f64; 6],
+    /// Commanded joint velocities [rad/s].
+    pub q_dot: [f64; JOINTS],
+    /// CT progress in [0, 1].
+    pub ct_progress: f64,
+    /// Bit i set: hole id i was tightened (CT completed).
+    pub tightened_mask: u64,
+    /// Loop ticks since start.
+    pub ticks: u64,
+    /// Ticks whose wake-up came a whole period late or whose compute overran the period.
+    pub overruns: u64,
+    /// Wake-up latency histogram (see [`LATENCY_BUCKETS`]).
+    pub wakeup_histogram: [u32; LATENCY_BUCKETS],
+    /// Compute time of this tick [ns].
+    pub compute_ns: u64,
+    /// Worst compute time so far [ns].
+    pub compute_ns_max: u64,
+    /// Worst wake-up latency so far [ns].
+    pub wakeup_ns_max: u64,
+}
+impl_payload!(ControllerStatus);
+
+/// Contact kinds of [`WorldTruth::contact`].
+pub mod contact {
+    /// No contact.
+    pub const NONE: u32 = 0;
+    /// The tool's end face reached a screw tip with the axes within tolerance.
+    pub const TOUCHED: u32 = 1;
+    /// Any other contact of the tool with the flank or a screw.
+    pub const COLLISION: u32 = 2;
+}
+
+/// One hole of the simulated flank, in [`WorldTruth::holes`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.TruthHole.v1")]
+pub struct TruthHole {
+    /// Hole centre on the flank surface, frame B [m].
+    pub position: [f64; 3],
+    /// [`HoleState`] wire value.
+    pub state: u32,
+    /// Hole id.
+    pub id: u32,
+}
+
+/// world/truth: simulation ground truth, for the sim sources, tests and the recorder only.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.WorldTruth.v1")]
+pub struct WorldTruth {
+    /// Common header.
+    pub header: SampleHeader,
+    /// The operator's hand point, frame B [m].
+    pub hand: [f64; 3],
+    /// Tool tip (centre of the end face), frame B [m].
+    pub tool_tip: [f64; 3],
+    /// Tool axis (unit, pointing out of the tool), frame B.
+    pub tool_axis: [f64; 3],
+    /// Where the last contact happened, frame B [m].
+    pub contact_position: [f64; 3],
+    /// Distance between tool and screw axes at the contact [m].
+    pub contact_axis_offset: f64,
+    /// 1 while the hand is on the flank side the Kinect sees.
+    pub hand_present: u32,
+    /// Number of valid rows in `holes`.
+    pub hole_count: u32,
+    /// [`contact`] kind of the last contact.
+    pub contact: u32,
+    /// Hole id of the last contact, or -1.
+    pub contact_hole: i32,
+    /// Rows; only the first `hole_count` mean anything.
+    pub holes: [TruthHole; MAX_HOLES],
+}
+impl_payload!(WorldTruth);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, size_of};
+
+    /// Sizes are part of the wire contract: a change here must bump the type name's version.
+    #[test]
+    fn sizes_are_fixed() {
+        assert_eq!(size_of::<SampleHeader>(), 24);
+        assert_eq!(size_of::<RobotState>(), 152);
+        assert_eq!(size_of::<RobotCommand>(), 200);
+        assert_eq!(size_of::<CameraImage>(), 96 + IMAGE_BYTES);
+        assert_eq!(size_of::<KinectSkeleton>(), 456);
+        assert_eq!(size_of::<Hole>(), 56);
+        assert_eq!(size_of::<ScrewTable>(), 96 + MAX_HOLES * 56);
+        assert_eq!(size_of::<SupervisorMode>(), 80);
+        assert_eq!(size_of::<ControllerStatus>(), 264);
+        assert_eq!(size_of::<TruthHole>(), 32);
+        assert_eq!(size_of::<WorldTruth>(), 144 + MAX_HOLES * 32);
+    }
+
+    #[test]
+    fn header_comes_first_and_alignment_is_eight() {
+        fn check<T: Payload>() {
+            let v = T::zeroed();
+            let base = &v as *const T as usize;
+            assert_eq!(v.header() as *const SampleHeader as usize, base);
+            assert_eq!(align_of::<T>(), 8);
+        }
+        check::<RobotState>();
+        check::<RobotCommand>();
+        check::<CameraImage>();
+        check::<KinectSkeleton>();
+        check::<ScrewTable>();
+        check::<SupervisorMode>();
+        check::<ControllerStatus>();
+        check::<WorldTruth>();
+    }
+
+    #[test]
+    fn field_offsets_are_fixed() {
+        assert_eq!(core::mem::offset_of!(RobotState, q), 24);
+        assert_eq!(core::mem::offset_of!(RobotState, status), 136);
+        assert_eq!(core::mem::offset_of!(CameraImage, pixels), 96);
+        assert_eq!(core::mem::offset_of!(KinectSkeleton, confidence), 384);
+        assert_eq!(core::mem::offset_of!(ScrewTable, holes), 96);
+        assert_eq!(
+            core::mem::offset_of!(ControllerStatus, wakeup_histogram),
+            176
+        );
+    }
+
+    #[test]
+    fn bytes_round_trip() {
+        let mut s = RobotState::zeroed();
+        s.header = SampleHeader {
+            sequence: 7,
+            source_time_ns: 11,
+            publish_time_ns: 13,
+        };
+        s.q = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7];
+        s.status = robot_status::LINK_LOST;
+        s.last_command_sequence = u64::MAX;
+        let bytes = bytemuck::bytes_of(&s).to_vec();
+        let back: RobotState = bytemuck::pod_read_unaligned(&bytes);
+        assert_eq!(back, s);
+
+        let mut t = ScrewTable::zeroed();
+        t.hole_count = 2;
+        t.holes[1].base_position = [0.1, 0.6, 0.4];
+        t.target = 1;
+        let back: ScrewTable = bytemuck::pod_read_unaligned(bytemuck::bytes_of(&t));
+        assert_eq!(back, t);
+    }
+
+    #[test]
+    fn type_names_carry_a_layout_version() {
+        fn name<T: ZeroCopySend>() -> &'static str {
+            // SAFETY: type_name only returns the static string of the derive.
+            unsafe { <T as ZeroCopySend>::type_name() }
+        }
+        for n in [
+            name::<RobotState>(),
+            name::<RobotCommand>(),
+            name::<CameraImage>(),
+            name::<KinectSkeleton>(),
+            name::<ScrewTable>(),
+            name::<SupervisorMode>(),
+            name::<ControllerStatus>(),
+            name::<WorldTruth>(),
+        ] {
+            let (_, version) = n.rsplit_once(".v").expect("versioned name");
+            assert!(n.starts_with("robotcell."), "{n}");
+            assert!(version.parse::<u32>().is_ok(), "{n}");
+        }
+    }
+
+    #[test]
+    fn enums_decode_their_wire_values_and_reject_others() {
+        for m in Mode::ALL {
+            assert_eq!(Mode::from_wire(m as u32), Some(m));
+        }
+        assert_eq!(Mode::from_wire(4), None);
+        assert_eq!(HoleState::from_wire(3), Some(HoleState::Occluded));
+        assert_eq!(HoleState::from_wire(4), None);
+        assert_eq!(HaltReason::from_wire(9), Some(HaltReason::RobotLinkLost));
+        assert_eq!(HaltReason::from_wire(10), None);
+        assert_eq!(TransitionReason::from_wire(8), None);
+    }
+}

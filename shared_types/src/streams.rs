@@ -1,0 +1,277 @@
+//! The stream table: the one place that names every stream (DESIGN section 1).
+//!
+//! Ports, staleness budgets, the recorder's channel list, `cell check` and the README's table
+//! all come from [`STREAMS`]; nobody writes a service name by hand. A typed handle such as
+//! [`ROBOT_STATE`] carries the payload type along with its spec, so a process writes
+//! `node.subscribe(&streams::ROBOT_STATE)` and cannot get the type wrong.
+//!
+//! The budgets here are defaults; `deploy/config/cell.toml` may tune them per stream name.
+
+use crate::samples::*;
+use core::marker::PhantomData;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// How the controller treats a stream that goes stale.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Criticality {
+    /// Past its budget, the controller fault-halts whatever the mode.
+    Critical,
+    /// Past its budget, the controller fault-halts only while running one of these modes.
+    WhileIn(&'static [Mode]),
+    /// Nobody halts on it; it is recorded and observed.
+    Informational,
+}
+
+/// One row of the stream table.
+#[derive(Debug, Clone, Copy)]
+pub struct StreamSpec {
+    /// The iceoryx2 service name, e.g. `robot/state`.
+    pub name: &'static str,
+    /// The Rust payload type, e.g. `RobotState`.
+    pub payload: &'static str,
+    /// Returns the layout-versioned iceoryx2 type name of the payload.
+    pub type_name: fn() -> &'static str,
+    /// Payload size [bytes].
+    pub payload_bytes: usize,
+    /// Nominal publish rate [Hz].
+    pub rate_hz: f64,
+    /// Default staleness budget [ms]; `None` where no reader halts on age.
+    pub staleness_budget_ms: Option<f64>,
+    /// What a stale stream means to the controller.
+    pub criticality: Criticality,
+    /// The process that publishes it.
+    pub publisher: &'static str,
+    /// The cell processes that read it (tools such as the tap come on top).
+    pub readers: &'static [&'static str],
+    /// Samples a reader may fall behind by before the oldest is overwritten.
+    pub buffer: usize,
+    /// Whether each sample also fires the paired event service, for readers that sleep until
+    /// data arrives. 1 kHz streams do not: their readers run on their own clocks, and the
+    /// controller must not make a syscall per sample.
+    pub wakes_readers: bool,
+}
+
+/// Subscriber slots kept free on every stream for tools (the tap, `cell top`, a test probe).
+pub const TOOL_SUBSCRIBERS: usize = 2;
+
+impl StreamSpec {
+    /// Most subscribers the service admits: the readers plus [`TOOL_SUBSCRIBERS`].
+    pub fn max_subscribers(&self) -> usize {
+        self.readers.len() + TOOL_SUBSCRIBERS
+    }
+    /// Nominal period [ns].
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+    /// The default staleness budget [ns], if any.
+    pub fn staleness_budget_ns(&self) -> Option<u64> {
+        self.staleness_budget_ms.map(|ms| (ms * 1e6).round() as u64)
+    }
+}
+
+/// A typed handle on a row of the table: the spec plus the payload type.
+#[derive(Debug)]
+pub struct Stream<T> {
+    /// The row.
+    pub spec: &'static StreamSpec,
+    _payload: PhantomData<fn() -> T>,
+}
+
+impl<T> Clone for Stream<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for Stream<T> {}
+
+impl<T> Stream<T> {
+    const fn new(spec: &'static StreamSpec) -> Self {
+        Stream {
+            spec,
+            _payload: PhantomData,
+        }
+    }
+}
+
+fn type_name_of<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: the derive's type_name only returns its static string.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
+macro_rules! spec {
+    ($name:literal, $t:ty, rate $rate:expr, budget $budget:expr, $crit:expr,
+     by $publisher:literal, to [$($reader:literal),*], buffer $buffer:expr) => {
+        StreamSpec {
+            name: $name,
+            payload: stringify!($t),
+            type_name: type_name_of::<$t>,
+            payload_bytes: core::mem::size_of::<$t>(),
+            rate_hz: $rate,
+            staleness_budget_ms: $budget,
+            criticality: $crit,
+            publisher: $publisher,
+            readers: &[$($reader),*],
+            buffer: $buffer,
+            wakes_readers: $rate <= 100.0,
+        }
+    };
+}
+
+// Budgets: DESIGN section 1 and NOTES section 6. Our VMs stall up to ~10 ms, so the 1 kHz
+// streams get 40 ms; a PREEMPT_RT cell PC may tune them down to a few ticks in cell.toml.
+// Buffers cover at least 100 ms of samples, so a reader that drains at 10 Hz drops nothing.
+const ROBOT_STATE_SPEC: StreamSpec = spec!("robot/state", RobotState, rate 1000.0,
+    budget Some(40.0), Criticality::Critical,
+    by "world_sim", to ["controller", "camera", "screw_vision"], buffer 128);
+const ROBOT_COMMAND_SPEC: StreamSpec = spec!("robot/command", RobotCommand, rate 1000.0,
+    budget Some(40.0), Criticality::Informational,
+    by "controller", to ["world_sim"], buffer 128);
+const CAMERA_IMAGE_SPEC: StreamSpec = spec!("camera/image", CameraImage, rate 30.0,
+    budget None, Criticality::Informational,
+    by "camera", to ["screw_vision"], buffer 4);
+const KINECT_SKELETON_SPEC: StreamSpec = spec!("kinect/skeleton", KinectSkeleton, rate 30.0,
+    budget Some(100.0), Criticality::WhileIn(&[Mode::HandApproach]),
+    by "kinect", to ["supervisor"], buffer 8);
+const VISION_SCREWS_SPEC: StreamSpec = spec!("vision/screws", ScrewTable, rate 30.0,
+    budget Some(100.0), Criticality::WhileIn(&[Mode::ScrewApproach]),
+    by "screw_vision", to ["supervisor", "controller"], buffer 8);
+const SUPERVISOR_MODE_SPEC: StreamSpec = spec!("supervisor/mode", SupervisorMode, rate 100.0,
+    budget Some(50.0), Criticality::Critical,
+    by "supervisor", to ["controller"], buffer 16);
+const CONTROLLER_STATUS_SPEC: StreamSpec = spec!("controller/status", ControllerStatus,
+    rate 1000.0, budget None, Criticality::Informational,
+    by "controller", to ["supervisor", "screw_vision"], buffer 128);
+const WORLD_TRUTH_SPEC: StreamSpec = spec!("world/truth", WorldTruth, rate 100.0,
+    budget None, Criticality::Informational,
+    by "world_sim", to ["camera", "kinect"], buffer 16);
+
+/// robot/state: measured q and q_dot at 1 kHz.
+pub const ROBOT_STATE: Stream<RobotState> = Stream::new(&ROBOT_STATE_SPEC);
+/// robot/command: the controller's joint command at 1 kHz.
+pub const ROBOT_COMMAND: Stream<RobotCommand> = Stream::new(&ROBOT_COMMAND_SPEC);
+/// camera/image: 1024x768 mono8 frames with q at capture.
+pub const CAMERA_IMAGE: Stream<CameraImage> = Stream::new(&CAMERA_IMAGE_SPEC);
+/// kinect/skeleton: the tracked user in frame K.
+pub const KINECT_SKELETON: Stream<KinectSkeleton> = Stream::new(&KINECT_SKELETON_SPEC);
+/// vision/screws: the hole table.
+pub const VISION_SCREWS: Stream<ScrewTable> = Stream::new(&VISION_SCREWS_SPEC);
+/// supervisor/mode: the mode to run, heartbeat and on change.
+pub const SUPERVISOR_MODE: Stream<SupervisorMode> = Stream::new(&SUPERVISOR_MODE_SPEC);
+/// controller/status: running mode, task error, halt latch and loop statistics.
+pub const CONTROLLER_STATUS: Stream<ControllerStatus> = Stream::new(&CONTROLLER_STATUS_SPEC);
+/// world/truth: simulation ground truth.
+pub const WORLD_TRUTH: Stream<WorldTruth> = Stream::new(&WORLD_TRUTH_SPEC);
+
+/// Every stream of the cell, in the order of DESIGN section 1.
+pub const STREAMS: [&StreamSpec; 8] = [
+    ROBOT_STATE.spec,
+    ROBOT_COMMAND.spec,
+    CAMERA_IMAGE.spec,
+    KINECT_SKELETON.spec,
+    VISION_SCREWS.spec,
+    SUPERVISOR_MODE.spec,
+    CONTROLLER_STATUS.spec,
+    WORLD_TRUTH.spec,
+];
+
+/// Looks a stream up by its service name.
+pub fn find(name: &str) -> Option<&'static StreamSpec> {
+    STREAMS.iter().copied().find(|s| s.name == name)
+}
+
+fn criticality_cell(c: Criticality) -> String {
+    match c {
+        Criticality::Critical => "critical".to_string(),
+        Criticality::WhileIn(modes) => {
+            let names: Vec<&str> = modes.iter().map(|m| m.short_name()).collect();
+            format!("while in {}", names.join(", "))
+        }
+        Criticality::Informational => "-".to_string(),
+    }
+}
+
+/// The table as Markdown, as `cell check` prints it and the README embeds it.
+pub fn markdown_table() -> String {
+    let mut out = String::from(
+        "| stream | payload | bytes | publisher | rate (Hz) | read by | staleness budget (ms) | halts the controller |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    for s in STREAMS {
+        let budget = s
+            .staleness_budget_ms
+            .map_or("-".to_string(), |b| format!("{b}"));
+        out.push_str(&format!(
+            "| {} | `{}` | {} | {} | {} | {} | {} | {} |\n",
+            s.name,
+            (s.type_name)(),
+            s.payload_bytes,
+            s.publisher,
+            s.rate_hz,
+            s.readers.join(", "),
+            budget,
+            criticality_cell(s.criticality),
+        ));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_unique_and_valid_service_names() {
+        for (i, a) in STREAMS.iter().enumerate() {
+            assert!(
+                a.name.contains('/') && !a.name.starts_with('/'),
+                "{}",
+                a.name
+            );
+            assert!(a
+                .name
+                .bytes()
+                .all(|b| b.is_ascii_lowercase() || b == b'/' || b == b'_'));
+            for b in &STREAMS[i + 1..] {
+                assert_ne!(a.name, b.name);
+            }
+        }
+    }
+
+    #[test]
+    fn typed_handles_carry_their_payload_type() {
+        assert_eq!((ROBOT_STATE.spec.type_name)(), type_name_of::<RobotState>());
+        assert_eq!(
+            CAMERA_IMAGE.spec.payload_bytes,
+            core::mem::size_of::<CameraImage>()
+        );
+        assert_eq!(find("vision/screws").map(|s| s.payload), Some("ScrewTable"));
+        assert!(find("robot/nothing").is_none());
+    }
+
+    #[test]
+    fn budgets_cover_at_least_two_nominal_periods() {
+        for s in STREAMS {
+            if let Some(budget) = s.staleness_budget_ns() {
+                assert!(budget >= 2 * s.period_ns(), "{}", s.name);
+            }
+            assert!(s.buffer as f64 >= (s.rate_hz * 0.1).min(3.0), "{}", s.name);
+        }
+    }
+
+    #[test]
+    fn critical_streams_have_budgets() {
+        for s in STREAMS {
+            if s.criticality != Criticality::Informational {
+                assert!(s.staleness_budget_ms.is_some(), "{}", s.name);
+            }
+        }
+    }
+
+    #[test]
+    fn the_markdown_table_has_a_row_per_stream() {
+        let table = markdown_table();
+        assert_eq!(table.lines().count(), 2 + STREAMS.len());
+        assert!(table.contains("| robot/state | `robotcell.RobotState.v1` | 152 |"));
+        assert!(table.contains("while in HA"));
+    }
+}
