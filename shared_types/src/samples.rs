@@ -500,8 +500,9 @@ mod tests {
     #[test]
     fn header_comes_first_and_alignment_is_eight() {
         fn check<T: Payload>() {
-            let v = T::zeroed();
-            let base = &v as *const T as usize;
+            // Boxed: a camera frame does not fit a debug-build test thread's stack.
+            let v: Box<T> = bytemuck::zeroed_box();
+            let base = &*v as *const T as usize;
             assert_eq!(v.header() as *const SampleHeader as usize, base);
             assert_eq!(align_of::<T>(), 8);
         }

@@ -353,14 +353,17 @@ mod tests {
     fn a_zeroed_sample_of_every_stream_is_valid_once_its_fixed_fields_are_set() {
         assert_eq!(state().validate(), Ok(()));
         assert_eq!(RobotCommand::zeroed().validate(), Ok(()));
-        let mut image = CameraImage::zeroed();
+        let mut image: Box<CameraImage> = bytemuck::zeroed_box();
         image.width = IMAGE_WIDTH as u32;
         image.height = IMAGE_HEIGHT as u32;
         image.stride = IMAGE_WIDTH as u32;
         image.encoding = encoding::MONO8;
         assert_eq!(image.validate(), Ok(()));
         assert_eq!(KinectSkeleton::zeroed().validate(), Ok(()));
-        assert_eq!(ScrewTable::zeroed().validate(), Ok(()));
+        let mut table = ScrewTable::zeroed();
+        assert!(table.validate().is_err(), "target 0 of an empty table");
+        table.target = -1;
+        assert_eq!(table.validate(), Ok(()));
         assert_eq!(SupervisorMode::zeroed().validate(), Ok(()));
         assert_eq!(ControllerStatus::zeroed().validate(), Ok(()));
         let mut truth = WorldTruth::zeroed();
@@ -399,7 +402,7 @@ mod tests {
 
     #[test]
     fn wrong_image_geometry_is_named() {
-        let mut image = CameraImage::zeroed();
+        let mut image: Box<CameraImage> = bytemuck::zeroed_box();
         image.width = 640;
         assert_eq!(
             image.validate(),
@@ -445,6 +448,7 @@ mod tests {
     #[test]
     fn hole_tables_check_their_count_target_and_rows() {
         let mut t = ScrewTable::zeroed();
+        t.target = -1;
         t.hole_count = MAX_HOLES as u32 + 1;
         assert!(matches!(
             t.validate(),
