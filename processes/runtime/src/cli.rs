@@ -1,0 +1,52 @@
+//! The arguments every cell process takes, so the launcher can start any of them alike.
+
+use crate::config::{load, ConfigLoadError};
+use crate::node::IpcSettings;
+use shared_types::config::{CellConfig, ConfigError};
+use std::path::PathBuf;
+
+/// Where the cell config is and which iceoryx2 root and prefix to use.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CellArgs {
+    /// The cell configuration.
+    #[arg(long, default_value = "deploy/config/cell.toml")]
+    pub config: PathBuf,
+    /// iceoryx2 root path of this cell (overrides $ROBOTCELL_IOX_ROOT and [ipc] root_path).
+    #[arg(long, value_name = "DIR")]
+    pub iox_root: Option<String>,
+    /// iceoryx2 prefix of this cell (overrides $ROBOTCELL_IOX_PREFIX and [ipc] prefix).
+    #[arg(long, value_name = "PREFIX")]
+    pub iox_prefix: Option<String>,
+}
+
+/// Why the common arguments could not be resolved.
+#[derive(Debug, thiserror::Error)]
+pub enum CellArgsError {
+    /// The config file did not load.
+    #[error(transparent)]
+    Config(#[from] ConfigLoadError),
+    /// The IPC settings are wrong.
+    #[error("iceoryx2 settings: {0}")]
+    Ipc(#[from] ConfigError),
+}
+
+impl CellArgs {
+    /// Loads the config and resolves the IPC settings.
+    pub fn load(&self) -> Result<(CellConfig, IpcSettings), CellArgsError> {
+        let config: CellConfig = load(&self.config)?;
+        let ipc = IpcSettings::resolve(self.iox_root.as_deref(), self.iox_prefix.as_deref(), Some(&config.ipc))?;
+        Ok((config, ipc))
+    }
+
+    /// The arguments that hand the same settings to a child process.
+    pub fn to_child_args(config: &std::path::Path, ipc: &IpcSettings) -> Vec<String> {
+        vec![
+            "--config".into(),
+            config.display().to_string(),
+            "--iox-root".into(),
+            ipc.root_path.clone(),
+            "--iox-prefix".into(),
+            ipc.prefix.clone(),
+        ]
+    }
+}

@@ -1,0 +1,86 @@
+//! `cell`: the robotcell command line. Each subcommand lives in its own module; this file
+//! only parses and dispatches.
+
+mod bench_ipc;
+mod check;
+mod launcher;
+mod probe;
+
+use clap::{Parser, Subcommand};
+
+/// The robotcell command line: run a cell, check its files, measure it.
+#[derive(Debug, Parser)]
+#[command(
+    name = "cell",
+    version,
+    after_help = "Examples:\n  cell check deploy/config/cell.toml\n  cell run --config deploy/config/cell.toml\n  cell bench ipc --json"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Start the cell's processes and supervise them until SIGINT/SIGTERM or --duration.
+    Run(launcher::RunArgs),
+    /// Validate config files and print the stream table.
+    Check(check::CheckArgs),
+    /// Measure the cell's building blocks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// IPC commissioning probes: send and check 1024x768 frames between processes.
+    #[command(subcommand)]
+    Probe(probe::ProbeCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// A camera frame across processes: iceoryx2 zero-copy against a UNIX domain socket.
+    Ipc(bench_ipc::BenchIpcArgs),
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => launcher::run(args),
+        Command::Check(args) => check::run(args),
+        Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
+        Command::Probe(cmd) => probe::run(cmd),
+    };
+    match result {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("cell: error: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_cli_is_well_formed_and_every_command_has_an_example() {
+        Cli::command().debug_assert();
+        fn walk(cmd: &clap::Command, path: &str) {
+            let path = format!("{path} {}", cmd.get_name());
+            if cmd.get_subcommands().next().is_none() {
+                let help = cmd.get_after_help().map(|h| h.to_string()).unwrap_or_default();
+                assert!(help.contains("Example"), "`{path}` --help has no example");
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &path);
+            }
+        }
+        walk(&Cli::command(), "");
+    }
+}
