@@ -34,7 +34,11 @@ impl CellArgs {
     /// Loads the config and resolves the IPC settings.
     pub fn load(&self) -> Result<(CellConfig, IpcSettings), CellArgsError> {
         let config: CellConfig = load(&self.config)?;
-        let ipc = IpcSettings::resolve(self.iox_root.as_deref(), self.iox_prefix.as_deref(), Some(&config.ipc))?;
+        let ipc = IpcSettings::resolve(
+            self.iox_root.as_deref(),
+            self.iox_prefix.as_deref(),
+            Some(&config.ipc),
+        )?;
         Ok((config, ipc))
     }
 

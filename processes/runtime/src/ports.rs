@@ -342,7 +342,11 @@ impl SequenceTrack {
     ) -> Result<(), Rejection> {
         payload.validate().map_err(Rejection::Invalid)?;
         let header = payload.header();
-        if header.publish_time_ns > now_ns + FUTURE_TOLERANCE_NS {
+        // `now_ns` was read before the receive; a sample sent since then is not from the future,
+        // so look at the clock again before calling it implausible.
+        if header.publish_time_ns > now_ns + FUTURE_TOLERANCE_NS
+            && header.publish_time_ns > monotonic_ns() + FUTURE_TOLERANCE_NS
+        {
             return Err(Rejection::FromTheFuture {
                 publish_ns: header.publish_time_ns,
             });

@@ -55,22 +55,35 @@ struct ChildReport {
 /// Runs the benchmark, or one child side of it.
 pub fn run(args: BenchIpcArgs) -> Result<i32> {
     if let Some(transport) = &args.child {
-        let endpoint = args.endpoint.as_deref().context("--endpoint is required with --child")?;
+        pin_to_cpu(1);
+        let endpoint = args
+            .endpoint
+            .as_deref()
+            .context("--endpoint is required with --child")?;
         let report = match transport.as_str() {
-            "iceoryx2" => child_iceoryx2(endpoint, args.prefix.as_deref().unwrap_or("bench_"), args.frames)?,
+            "iceoryx2" => child_iceoryx2(
+                endpoint,
+                args.prefix.as_deref().unwrap_or("bench_"),
+                args.frames,
+            )?,
             _ => child_uds(endpoint, args.frames)?,
         };
         println!("{}", serde_json::to_string(&report)?);
         return Ok(0);
     }
     anyhow::ensure!(args.frames >= 10, "--frames must be at least 10");
+    pin_to_cpu(0);
     let dir = tempfile_dir()?;
     let gap = Duration::from_secs_f64(args.gap_ms.max(0.0) / 1e3);
     let iceoryx2 = parent_iceoryx2(&dir, args.frames, gap)?;
     let uds = parent_uds(&dir, args.frames, gap)?;
     let _ = std::fs::remove_dir_all(&dir);
     if iceoryx2.corrupt + uds.corrupt > 0 {
-        bail!("corrupt frames: iceoryx2 {}, uds {}", iceoryx2.corrupt, uds.corrupt);
+        bail!(
+            "corrupt frames: iceoryx2 {}, uds {}",
+            iceoryx2.corrupt,
+            uds.corrupt
+        );
     }
     print_result(&args, &iceoryx2, &uds);
     Ok(0)
@@ -88,10 +101,33 @@ fn print_result(args: &BenchIpcArgs, iceoryx2: &ChildReport, uds: &ChildReport) 
                 "uds_p50_us": us(uds.p50_ns), "uds_p99_us": us(uds.p99_ns), "ratio_p50": ratio})
         );
     } else {
-        println!("frame: {frame_bytes} bytes, {} frames per transport", args.frames);
-        println!("iceoryx2 (zero-copy): p50 {:8.1} us  p99 {:8.1} us", us(iceoryx2.p50_ns), us(iceoryx2.p99_ns));
-        println!("UNIX socket:          p50 {:8.1} us  p99 {:8.1} us", us(uds.p50_ns), us(uds.p99_ns));
+        println!(
+            "frame: {frame_bytes} bytes, {} frames per transport",
+            args.frames
+        );
+        println!(
+            "iceoryx2 (zero-copy): p50 {:8.1} us  p99 {:8.1} us",
+            us(iceoryx2.p50_ns),
+            us(iceoryx2.p99_ns)
+        );
+        println!(
+            "UNIX socket:          p50 {:8.1} us  p99 {:8.1} us",
+            us(uds.p50_ns),
+            us(uds.p99_ns)
+        );
         println!("ratio of medians (socket / iceoryx2): {ratio:.1}");
+    }
+}
+
+/// Pins the calling process to one CPU (publisher on 0, subscriber on 1 when there are two),
+/// so neither transport pays for migrations or for sharing a core with its peer.
+fn pin_to_cpu(cpu: usize) {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // SAFETY: a zeroed cpu_set_t is empty; CPU_SET and sched_setaffinity get valid pointers.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        libc::CPU_SET(cpu % cpus, &mut set);
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
     }
 }
 
@@ -111,10 +147,24 @@ impl Drop for Reaped {
     }
 }
 
-fn spawn_child(transport: &str, endpoint: &str, prefix: &str, frames: usize) -> Result<(Reaped, BufReader<std::process::ChildStdout>)> {
+fn spawn_child(
+    transport: &str,
+    endpoint: &str,
+    prefix: &str,
+    frames: usize,
+) -> Result<(Reaped, BufReader<std::process::ChildStdout>)> {
     let exe = std::env::current_exe()?;
     let mut child = Command::new(exe)
-        .args(["bench", "ipc", "--child", transport, "--endpoint", endpoint, "--prefix", prefix])
+        .args([
+            "bench",
+            "ipc",
+            "--child",
+            transport,
+            "--endpoint",
+            endpoint,
+            "--prefix",
+            prefix,
+        ])
         .args(["--frames", &frames.to_string()])
         .stdout(Stdio::piped())
         .spawn()
@@ -138,7 +188,12 @@ fn percentile(sorted: &[u64], p: f64) -> u64 {
 
 fn report(mut latencies: Vec<u64>, corrupt: usize) -> ChildReport {
     latencies.sort_unstable();
-    ChildReport { frames: latencies.len(), corrupt, p50_ns: percentile(&latencies, 0.5), p99_ns: percentile(&latencies, 0.99) }
+    ChildReport {
+        frames: latencies.len(),
+        corrupt,
+        p50_ns: percentile(&latencies, 0.5),
+        p99_ns: percentile(&latencies, 0.99),
+    }
 }
 
 fn parent_iceoryx2(dir: &std::path::Path, frames: usize, gap: Duration) -> Result<ChildReport> {
@@ -175,13 +230,18 @@ fn child_iceoryx2(root: &str, prefix: &str, frames: usize) -> Result<ChildReport
         });
         std::hint::spin_loop();
     }
-    anyhow::ensure!(latencies.len() == frames, "only {} of {frames} frames arrived", latencies.len());
+    anyhow::ensure!(
+        latencies.len() == frames,
+        "only {} of {frames} frames arrived",
+        latencies.len()
+    );
     Ok(report(latencies, corrupt))
 }
 
 fn parent_uds(dir: &std::path::Path, frames: usize, gap: Duration) -> Result<ChildReport> {
     let path = dir.join("frames.sock");
-    let listener = UnixListener::bind(&path).with_context(|| format!("binding {}", path.display()))?;
+    let listener =
+        UnixListener::bind(&path).with_context(|| format!("binding {}", path.display()))?;
     let (mut child, mut out) = spawn_child("uds", &path.display().to_string(), "-", frames)?;
     let (mut stream, _) = listener.accept()?;
     anyhow::ensure!(read_line(&mut out)? == "ready", "unexpected child greeting");

@@ -7,7 +7,9 @@ use std::path::PathBuf;
 
 /// Arguments of `cell check`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell check deploy/config/cell.toml\n  cell check   # prints the stream table only")]
+#[command(
+    after_help = "Example:\n  cell check deploy/config/cell.toml\n  cell check   # prints the stream table only"
+)]
 pub struct CheckArgs {
     /// Files to validate (cell configs). Each problem names the file, the key and the value.
     pub files: Vec<PathBuf>,

@@ -74,7 +74,10 @@ mod tests {
         fn walk(cmd: &clap::Command, path: &str) {
             let path = format!("{path} {}", cmd.get_name());
             if cmd.get_subcommands().next().is_none() {
-                let help = cmd.get_after_help().map(|h| h.to_string()).unwrap_or_default();
+                let help = cmd
+                    .get_after_help()
+                    .map(|h| h.to_string())
+                    .unwrap_or_default();
                 assert!(help.contains("Example"), "`{path}` --help has no example");
             }
             for sub in cmd.get_subcommands() {

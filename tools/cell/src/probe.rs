@@ -30,7 +30,9 @@ pub enum ProbeCommand {
 
 /// Arguments of `cell probe publish`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell probe publish --rate 30 --iox-root /tmp/rc-probe/ --iox-prefix probe_")]
+#[command(
+    after_help = "Example:\n  cell probe publish --rate 30 --iox-root /tmp/rc-probe/ --iox-prefix probe_"
+)]
 pub struct PublishArgs {
     #[command(flatten)]
     cell: CellArgs,
@@ -44,7 +46,9 @@ pub struct PublishArgs {
 
 /// Arguments of `cell probe watch`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell probe watch --iox-root /tmp/rc-probe/ --iox-prefix probe_")]
+#[command(
+    after_help = "Example:\n  cell probe watch --iox-root /tmp/rc-probe/ --iox-prefix probe_"
+)]
 pub struct WatchArgs {
     #[command(flatten)]
     cell: CellArgs,
@@ -64,21 +68,37 @@ pub fn run(cmd: ProbeCommand) -> Result<i32> {
     }
 }
 
-/// The byte at `index` of frame `sequence`: cheap, and different for neighbouring frames.
-fn pattern_byte(index: usize, sequence: u64) -> u8 {
-    (index as u64).wrapping_mul(31).wrapping_add(sequence.wrapping_mul(7)) as u8
+/// The pattern repeats in chunks of this many bytes; each chunk starts with its own index.
+const CHUNK: usize = 256;
+
+/// The chunk body of frame `sequence` (its first 8 bytes are replaced by the chunk index).
+fn tile(sequence: u64) -> [u8; CHUNK] {
+    core::array::from_fn(|i| {
+        (i as u64)
+            .wrapping_mul(31)
+            .wrapping_add(sequence.wrapping_mul(7)) as u8
+    })
 }
 
-/// Writes the pattern of frame `sequence` into `pixels`.
+/// Writes the pattern of frame `sequence` into `pixels`: every chunk differs from its
+/// neighbours (by its index) and from the same chunk of the neighbouring frames.
 pub fn fill_pattern(pixels: &mut [u8], sequence: u64) {
-    for (i, p) in pixels.iter_mut().enumerate() {
-        *p = pattern_byte(i, sequence);
+    let tile = tile(sequence);
+    for (index, chunk) in pixels.chunks_mut(CHUNK).enumerate() {
+        chunk.copy_from_slice(&tile[..chunk.len()]);
+        let tag = (index as u64).to_le_bytes();
+        let n = chunk.len().min(8);
+        chunk[..n].copy_from_slice(&tag[..n]);
     }
 }
 
-/// True if `pixels` hold exactly the pattern of frame `sequence`.
+/// True if `pixels` hold exactly the pattern of frame `sequence` (every byte compared).
 pub fn check_pattern(pixels: &[u8], sequence: u64) -> bool {
-    pixels.iter().enumerate().all(|(i, &p)| p == pattern_byte(i, sequence))
+    let tile = tile(sequence);
+    pixels.chunks(CHUNK).enumerate().all(|(index, chunk)| {
+        let n = chunk.len().min(8);
+        chunk[..n] == (index as u64).to_le_bytes()[..n] && chunk[n..] == tile[n..chunk.len()]
+    })
 }
 
 /// Fills the fixed fields of a camera frame (geometry, encoding, q) and the pattern.
@@ -94,12 +114,19 @@ pub fn fill_frame(frame: &mut CameraImage, sequence: u64) {
 fn publish(args: PublishArgs) -> Result<i32> {
     let shutdown = Shutdown::install()?;
     let (_, ipc) = args.cell.load()?;
-    anyhow::ensure!(args.rate > 0.0 && args.rate <= 1000.0, "--rate {} is outside (0, 1000]", args.rate);
+    anyhow::ensure!(
+        args.rate > 0.0 && args.rate <= 1000.0,
+        "--rate {} is outside (0, 1000]",
+        args.rate
+    );
     let node = CellNode::create(PUBLISHER_NODE, &ipc)?;
-    let mut publisher = node.publisher(&streams::CAMERA_IMAGE).context("opening camera/image")?;
+    let mut publisher = node
+        .publisher(&streams::CAMERA_IMAGE)
+        .context("opening camera/image")?;
     cell_runtime::notify::ready();
     let mut timer = PeriodicTimer::start((1e9 / args.rate) as u64);
-    while shutdown.requested().is_none() && args.count.is_none_or(|n| publisher.next_sequence() < n) {
+    while shutdown.requested().is_none() && args.count.is_none_or(|n| publisher.next_sequence() < n)
+    {
         timer.wait();
         let sequence = publisher.next_sequence();
         publisher
@@ -120,15 +147,23 @@ fn watch(args: WatchArgs) -> Result<i32> {
     let shutdown = Shutdown::install()?;
     let (_, ipc) = args.cell.load()?;
     let node = CellNode::create("probe-watch", &ipc)?;
-    let mut frames = node.every(&streams::CAMERA_IMAGE).context("opening camera/image")?;
-    let wait = node.data_wait(&streams::CAMERA_IMAGE).context("opening the camera/image event")?;
+    let mut frames = node
+        .every(&streams::CAMERA_IMAGE)
+        .context("opening camera/image")?;
+    let wait = node
+        .data_wait(&streams::CAMERA_IMAGE)
+        .context("opening the camera/image event")?;
     let liveness = Liveness::of(&node)?;
     let sweep_ns = args.sweep_ms.max(1) * 1_000_000;
     let end_ns = args.duration.map(|s| monotonic_ns() + (s * 1e9) as u64);
     let mut counts = WatchCounts::default();
     let mut last_sweep = 0;
+    let mut last_progress = monotonic_ns();
     let mut publisher_dead = false;
-    println!("{}", serde_json::json!({"event": "ready", "t_ns": monotonic_ns()}));
+    println!(
+        "{}",
+        serde_json::json!({"event": "ready", "t_ns": monotonic_ns()})
+    );
     cell_runtime::notify::ready();
     while shutdown.requested().is_none() && end_ns.is_none_or(|end| monotonic_ns() < end) {
         let woke = wait.wait(Duration::from_nanos(sweep_ns));
@@ -143,9 +178,23 @@ fn watch(args: WatchArgs) -> Result<i32> {
             publisher_dead = false;
             println!("{}", serde_json::json!({"event": "resumed", "t_ns": now}));
         }
+        if now >= last_progress + 1_000_000_000 {
+            last_progress = now;
+            let c = frames.counters();
+            println!(
+                "{}",
+                serde_json::json!({"event": "progress", "received": counts.received,
+                    "corrupt": counts.corrupt, "lost": c.skipped, "t_ns": now})
+            );
+        }
         if woke == Wake::PublisherDied || now >= last_sweep + sweep_ns {
             last_sweep = now;
-            for dead in liveness.sweep().dead.iter().filter(|d| d.name == PUBLISHER_NODE) {
+            for dead in liveness
+                .sweep()
+                .dead
+                .iter()
+                .filter(|d| d.name == PUBLISHER_NODE)
+            {
                 publisher_dead = true;
                 let detected = monotonic_ns();
                 println!(
@@ -164,7 +213,11 @@ fn watch(args: WatchArgs) -> Result<i32> {
             "publisher_changes": c.publisher_changes})
     );
     cell_runtime::notify::stopping();
-    Ok(if counts.corrupt == 0 && c.skipped == 0 && c.invalid == 0 { 0 } else { 1 })
+    Ok(if counts.corrupt == 0 && c.skipped == 0 && c.invalid == 0 {
+        0
+    } else {
+        1
+    })
 }
 
 #[cfg(test)]
@@ -179,5 +232,8 @@ mod tests {
         assert!(!check_pattern(&pixels, 6));
         pixels[4000] ^= 1;
         assert!(!check_pattern(&pixels, 5));
+        pixels[4000] ^= 1;
+        pixels.swap(0, 256);
+        assert!(!check_pattern(&pixels, 5), "swapped chunks are caught");
     }
 }

@@ -64,7 +64,10 @@ pub fn run(args: RunArgs) -> Result<i32> {
         t0_ns: monotonic_ns(),
         failed: false,
     };
-    launcher.say(&format!("cell {:?}: iceoryx2 root {} prefix {}", config.cell.name, ipc.root_path, ipc.prefix));
+    launcher.say(&format!(
+        "cell {:?}: iceoryx2 root {} prefix {}",
+        config.cell.name, ipc.root_path, ipc.prefix
+    ));
     for i in 0..launcher.processes.len() {
         launcher.start(i)?;
     }
@@ -89,7 +92,10 @@ pub fn run(args: RunArgs) -> Result<i32> {
 
 fn binary_dir() -> Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the cell binary")?;
-    Ok(exe.parent().context("the cell binary has no directory")?.to_path_buf())
+    Ok(exe
+        .parent()
+        .context("the cell binary has no directory")?
+        .to_path_buf())
 }
 
 fn resolve_binaries(specs: &[ProcessConfig], dir: &Path) -> Result<Vec<Managed>> {
@@ -146,7 +152,9 @@ impl Launcher {
                 Ok(())
             });
         }
-        let child = cmd.spawn().with_context(|| format!("starting {}", p.spec.name))?;
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting {}", p.spec.name))?;
         let now = monotonic_ns();
         p.history.started(now);
         let line = format!("started {} (pid {})", p.spec.name, child.id());
@@ -172,12 +180,19 @@ impl Launcher {
                 match action {
                     ExitAction::Restart { after_ns } => {
                         p.restart_at_ns = Some(now + after_ns);
-                        self.say(&format!("{name} exited ({}); restarting in {} ms", describe(status), after_ns / 1_000_000));
+                        self.say(&format!(
+                            "{name} exited ({}); restarting in {} ms",
+                            describe(status),
+                            after_ns / 1_000_000
+                        ));
                     }
                     ExitAction::GiveUp => {
                         p.given_up = true;
                         self.failed = true;
-                        self.say(&format!("{name} exited ({}); start limit hit, leaving it down", describe(status)));
+                        self.say(&format!(
+                            "{name} exited ({}); start limit hit, leaving it down",
+                            describe(status)
+                        ));
                     }
                     ExitAction::EndRun => {
                         return Ok(Some(format!("{name} exited ({})", describe(status))));
@@ -195,12 +210,17 @@ impl Launcher {
     fn stop_all(&mut self) {
         let timeout = Duration::from_millis(self.config.stop_timeout_ms);
         for i in (0..self.processes.len()).rev() {
-            let Some(mut child) = self.processes[i].child.take() else { continue };
+            let Some(mut child) = self.processes[i].child.take() else {
+                continue;
+            };
             let name = self.processes[i].spec.name.clone();
             // SAFETY: signalling our own child by its pid.
             unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
             let status = wait_with_timeout(&mut child, timeout).unwrap_or_else(|| {
-                self.say(&format!("{name} ignored SIGTERM for {} ms; killing it", timeout.as_millis()));
+                self.say(&format!(
+                    "{name} ignored SIGTERM for {} ms; killing it",
+                    timeout.as_millis()
+                ));
                 let _ = child.kill();
                 child.wait().unwrap_or_else(|_| ExitStatus::from_raw(0))
             });

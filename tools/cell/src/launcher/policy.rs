@@ -34,7 +34,11 @@ impl StartHistory {
 
     /// Starts within the `interval_ns` before `now_ns`.
     pub fn starts_within(&mut self, now_ns: u64, interval_ns: u64) -> usize {
-        while self.starts_ns.front().is_some_and(|&t| now_ns.saturating_sub(t) > interval_ns) {
+        while self
+            .starts_ns
+            .front()
+            .is_some_and(|&t| now_ns.saturating_sub(t) > interval_ns)
+        {
             self.starts_ns.pop_front();
         }
         self.starts_ns.len()
@@ -42,14 +46,21 @@ impl StartHistory {
 }
 
 /// Decides what to do after a process of `role` exited at `now_ns`.
-pub fn on_exit(role: ProcessRole, config: &LauncherConfig, history: &mut StartHistory, now_ns: u64) -> ExitAction {
+pub fn on_exit(
+    role: ProcessRole,
+    config: &LauncherConfig,
+    history: &mut StartHistory,
+    now_ns: u64,
+) -> ExitAction {
     match role {
         ProcessRole::Perception | ProcessRole::Supervisor => {
             let interval_ns = (config.start_limit_interval_s * 1e9) as u64;
             if history.starts_within(now_ns, interval_ns) >= config.start_limit_burst as usize {
                 ExitAction::GiveUp
             } else {
-                ExitAction::Restart { after_ns: config.restart_delay_ms * 1_000_000 }
+                ExitAction::Restart {
+                    after_ns: config.restart_delay_ms * 1_000_000,
+                }
             }
         }
         ProcessRole::Controller | ProcessRole::Robot => ExitAction::EndRun,
@@ -77,11 +88,22 @@ mod tests {
         let c = config();
         let mut h = StartHistory::default();
         h.started(0);
-        assert_eq!(on_exit(ProcessRole::Perception, &c, &mut h, S), ExitAction::Restart { after_ns: 500_000_000 });
+        assert_eq!(
+            on_exit(ProcessRole::Perception, &c, &mut h, S),
+            ExitAction::Restart {
+                after_ns: 500_000_000
+            }
+        );
         h.started(2 * S);
-        assert!(matches!(on_exit(ProcessRole::Supervisor, &c, &mut h, 3 * S), ExitAction::Restart { .. }));
+        assert!(matches!(
+            on_exit(ProcessRole::Supervisor, &c, &mut h, 3 * S),
+            ExitAction::Restart { .. }
+        ));
         h.started(4 * S);
-        assert_eq!(on_exit(ProcessRole::Perception, &c, &mut h, 5 * S), ExitAction::GiveUp);
+        assert_eq!(
+            on_exit(ProcessRole::Perception, &c, &mut h, 5 * S),
+            ExitAction::GiveUp
+        );
     }
 
     #[test]
@@ -91,7 +113,10 @@ mod tests {
         for t in [0, S, 2 * S] {
             h.started(t);
         }
-        assert!(matches!(on_exit(ProcessRole::Perception, &c, &mut h, 30 * S), ExitAction::Restart { .. }));
+        assert!(matches!(
+            on_exit(ProcessRole::Perception, &c, &mut h, 30 * S),
+            ExitAction::Restart { .. }
+        ));
     }
 
     #[test]
@@ -99,7 +124,13 @@ mod tests {
         let c = config();
         let mut h = StartHistory::default();
         h.started(0);
-        assert_eq!(on_exit(ProcessRole::Controller, &c, &mut h, S), ExitAction::EndRun);
-        assert_eq!(on_exit(ProcessRole::Robot, &c, &mut h, S), ExitAction::EndRun);
+        assert_eq!(
+            on_exit(ProcessRole::Controller, &c, &mut h, S),
+            ExitAction::EndRun
+        );
+        assert_eq!(
+            on_exit(ProcessRole::Robot, &c, &mut h, S),
+            ExitAction::EndRun
+        );
     }
 }

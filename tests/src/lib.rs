@@ -1,0 +1,187 @@
+//! Helpers for the integration tests: find the real binaries, give every test its own
+//! iceoryx2 root and prefix, and start children that are killed and reaped however the test
+//! ends. Nothing here kills a process it did not start.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// A binary of the workspace, from the same target directory as this test.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().parent().unwrap();
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is not built: run `cargo build --workspace --bins` (make test does)",
+        path.display()
+    );
+    path
+}
+
+/// A test's own iceoryx2 root and prefix.
+pub struct Isolation {
+    /// Holds the root directory for the test's lifetime.
+    pub dir: tempfile::TempDir,
+    /// The iceoryx2 root path.
+    pub root: String,
+    /// The iceoryx2 prefix.
+    pub prefix: String,
+}
+
+impl Isolation {
+    /// A fresh root and a prefix unique to this process and test.
+    pub fn new(test: &str) -> Isolation {
+        let dir = tempfile::tempdir().unwrap();
+        let root = format!("{}/", dir.path().display());
+        let prefix = format!("it{}_{}", std::process::id(), test);
+        Isolation { dir, root, prefix }
+    }
+
+    /// `--config FILE --iox-root ROOT --iox-prefix PREFIX`.
+    pub fn cell_args(&self, config: &Path) -> Vec<String> {
+        vec![
+            "--config".into(),
+            config.display().to_string(),
+            "--iox-root".into(),
+            self.root.clone(),
+            "--iox-prefix".into(),
+            self.prefix.clone(),
+        ]
+    }
+}
+
+/// A child whose stdout lines arrive on a channel; killed and reaped on drop.
+pub struct Proc {
+    child: Option<Child>,
+    lines: Receiver<String>,
+    /// Every line seen so far, for failure messages.
+    pub seen: Vec<String>,
+}
+
+impl Proc {
+    /// Starts `program args`, stdout piped, stderr inherited.
+    pub fn start(program: &Path, args: &[String]) -> Proc {
+        let mut child = Command::new(program)
+            .args(args)
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
+        let stdout = child.stdout.take().unwrap();
+        let (tx, lines) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Proc {
+            child: Some(child),
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    /// The child's pid.
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().unwrap().id() as i32
+    }
+
+    /// Waits up to `timeout` for a line for which `pick` returns something.
+    pub fn wait_for<T>(
+        &mut self,
+        timeout: Duration,
+        what: &str,
+        mut pick: impl FnMut(&str) -> Option<T>,
+    ) -> T {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    let got = pick(&line);
+                    self.seen.push(line);
+                    if let Some(v) = got {
+                        return v;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => {
+                    panic!(
+                        "no {what} within {timeout:?}; output so far:\n{}",
+                        self.seen.join("\n")
+                    )
+                }
+            }
+        }
+    }
+
+    /// Sends `sig` to the child.
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: signalling our own child by its pid.
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+
+    /// Waits up to `timeout` for the child to exit and reaps it.
+    pub fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
+        let child = self.child.as_mut().unwrap();
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "pid {} did not exit within {timeout:?}",
+                child.id()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Drains the remaining lines after the child exited.
+    pub fn rest(&mut self) -> Vec<String> {
+        let rest: Vec<String> = self.lines.try_iter().collect();
+        self.seen.extend(rest.iter().cloned());
+        rest
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// True while `pid` exists and is not a zombie.
+pub fn is_running(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => {
+            let state = stat
+                .rsplit(')')
+                .next()
+                .and_then(|s| s.split_whitespace().next());
+            !matches!(state, Some("Z") | Some("X") | None)
+        }
+        Err(_) => false,
+    }
+}
+
+/// Parses a JSON line printed by a probe, if it is one with `"event": event`.
+pub fn event(line: &str, event: &str) -> Option<serde_json::Value> {
+    let v: serde_json::Value = serde_json::from_str(line.trim_start_matches(|c| c != '{')).ok()?;
+    (v.get("event")?.as_str()? == event).then_some(v)
+}

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Installs the system packages robotcell builds against, if they are missing:
+# OpenCV (libopencv-dev) and clang/libclang (for the opencv crate's binding generator).
+# Debian 12; runs apt-get as root, or through sudo.
+set -euo pipefail
+
+missing=()
+pkg-config --exists opencv4 2>/dev/null || missing+=(libopencv-dev)
+command -v clang >/dev/null 2>&1 || missing+=(clang)
+ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || missing+=(libclang-dev)
+command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
+
+if [ ${#missing[@]} -eq 0 ]; then
+    exit 0
+fi
+echo "install-deps: installing ${missing[*]}"
+sudo=""
+if [ "$(id -u)" -ne 0 ]; then
+    sudo="sudo"
+fi
+export DEBIAN_FRONTEND=noninteractive
+$sudo apt-get update -qq
+$sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
