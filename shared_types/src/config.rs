@@ -232,7 +232,7 @@ impl CheckConfig for CalibrationConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FlankConfig {
-    /// Signed distance of the flank surface from the base origin along base +Y [m].
+    /// Signed position of the flank surface along base Y [m]; the tool faces it along -sign.
     pub distance_m: f64,
 }
 

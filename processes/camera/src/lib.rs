@@ -1,0 +1,1 @@
+//! cell-camera: camera/image from the sim renderer or an OpenCV device or file

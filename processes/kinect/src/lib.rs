@@ -1,0 +1,1 @@
+//! cell-kinect: kinect/skeleton from the sim source or a UDP skeleton bridge

@@ -1,0 +1,1 @@
+//! cell-world-sim: the robot stand-in, the operator, the flank and its screws, contacts
