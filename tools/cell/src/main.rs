@@ -1,6 +1,7 @@
 //! `cell`: the robotcell command line. Each subcommand lives in its own module; this file
 //! only parses and dispatches.
 
+mod bench_control;
 mod bench_ipc;
 mod check;
 mod launcher;
@@ -38,6 +39,8 @@ enum Command {
 enum BenchCommand {
     /// A camera frame across processes: iceoryx2 zero-copy against a UNIX domain socket.
     Ipc(bench_ipc::BenchIpcArgs),
+    /// The control path: FK + Jacobian, HA and SA steps, the OTG update (medians).
+    Control(bench_control::BenchControlArgs),
 }
 
 fn main() {
@@ -52,6 +55,7 @@ fn main() {
         Command::Run(args) => launcher::run(args),
         Command::Check(args) => check::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
+        Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),
         Command::Probe(cmd) => probe::run(cmd),
     };
     match result {
