@@ -358,6 +358,9 @@ pub enum HaltReason {
     OtgError = 7,
     Terminated = 8,
     RobotLinkLost = 9,
+    /// Started (or restarted) and waiting for an operator's re-arm: a process that starts
+    /// never starts motion by itself.
+    AwaitingRearm = 10,
 }
 
 impl HaltReason {
@@ -375,6 +378,7 @@ impl HaltReason {
             OtgError,
             Terminated,
             RobotLinkLost,
+            AwaitingRearm,
         ]
         .get(value as usize)
         .copied()
@@ -422,6 +426,21 @@ pub struct ControllerStatus {
     pub wakeup_ns_max: u64,
 }
 impl_payload!(ControllerStatus);
+
+/// operator/rearm: an operator's request to clear the controller's fault latch (`cell rearm`).
+/// The controller honours it only once all its inputs are healthy.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.RearmRequest.v1")]
+pub struct RearmRequest {
+    /// Common header; every new sample is a new request.
+    pub header: SampleHeader,
+    /// Process id of the requester, for the log.
+    pub requester_pid: u32,
+    /// Explicit padding, always 0.
+    pub reserved: u32,
+}
+impl_payload!(RearmRequest);
 
 /// Contact kinds of [`WorldTruth::contact`].
 pub mod contact {
@@ -495,6 +514,7 @@ mod tests {
         assert_eq!(size_of::<ControllerStatus>(), 264);
         assert_eq!(size_of::<TruthHole>(), 32);
         assert_eq!(size_of::<WorldTruth>(), 144 + MAX_HOLES * 32);
+        assert_eq!(size_of::<RearmRequest>(), 32);
     }
 
     #[test]
@@ -582,8 +602,8 @@ mod tests {
         assert_eq!(Mode::from_wire(4), None);
         assert_eq!(HoleState::from_wire(3), Some(HoleState::Occluded));
         assert_eq!(HoleState::from_wire(4), None);
-        assert_eq!(HaltReason::from_wire(9), Some(HaltReason::RobotLinkLost));
-        assert_eq!(HaltReason::from_wire(10), None);
+        assert_eq!(HaltReason::from_wire(10), Some(HaltReason::AwaitingRearm));
+        assert_eq!(HaltReason::from_wire(11), None);
         assert_eq!(TransitionReason::from_wire(8), None);
     }
 }

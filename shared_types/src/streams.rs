@@ -141,6 +141,9 @@ const SUPERVISOR_MODE_SPEC: StreamSpec = spec!("supervisor/mode", SupervisorMode
 const CONTROLLER_STATUS_SPEC: StreamSpec = spec!("controller/status", ControllerStatus,
     rate 1000.0, budget None, Criticality::Informational,
     by "controller", to ["supervisor", "screw_vision"], buffer 128);
+const OPERATOR_REARM_SPEC: StreamSpec = spec!("operator/rearm", RearmRequest, rate 1.0,
+    budget None, Criticality::Informational,
+    by "cell rearm", to ["controller"], buffer 4);
 const WORLD_TRUTH_SPEC: StreamSpec = spec!("world/truth", WorldTruth, rate 100.0,
     budget None, Criticality::Informational,
     by "world_sim", to ["camera", "kinect"], buffer 16);
@@ -159,11 +162,13 @@ pub const VISION_SCREWS: Stream<ScrewTable> = Stream::new(&VISION_SCREWS_SPEC);
 pub const SUPERVISOR_MODE: Stream<SupervisorMode> = Stream::new(&SUPERVISOR_MODE_SPEC);
 /// controller/status: running mode, task error, halt latch and loop statistics.
 pub const CONTROLLER_STATUS: Stream<ControllerStatus> = Stream::new(&CONTROLLER_STATUS_SPEC);
+/// operator/rearm: requests to clear the controller's fault latch.
+pub const OPERATOR_REARM: Stream<RearmRequest> = Stream::new(&OPERATOR_REARM_SPEC);
 /// world/truth: simulation ground truth.
 pub const WORLD_TRUTH: Stream<WorldTruth> = Stream::new(&WORLD_TRUTH_SPEC);
 
 /// Every stream of the cell, in the order of DESIGN section 1.
-pub const STREAMS: [&StreamSpec; 8] = [
+pub const STREAMS: [&StreamSpec; 9] = [
     ROBOT_STATE.spec,
     ROBOT_COMMAND.spec,
     CAMERA_IMAGE.spec,
@@ -171,6 +176,7 @@ pub const STREAMS: [&StreamSpec; 8] = [
     VISION_SCREWS.spec,
     SUPERVISOR_MODE.spec,
     CONTROLLER_STATUS.spec,
+    OPERATOR_REARM.spec,
     WORLD_TRUTH.spec,
 ];
 
@@ -254,7 +260,7 @@ mod tests {
             if let Some(budget) = s.staleness_budget_ns() {
                 assert!(budget >= 2 * s.period_ns(), "{}", s.name);
             }
-            assert!(s.buffer as f64 >= (s.rate_hz * 0.1).min(3.0), "{}", s.name);
+            assert!(s.buffer as f64 >= (s.rate_hz * 0.1).clamp(1.0, 3.0), "{}", s.name);
         }
     }
 

@@ -297,6 +297,13 @@ impl Validate for ControllerStatus {
     }
 }
 
+impl Validate for RearmRequest {
+    fn validate(&self) -> Result<(), SampleError> {
+        self.header.validate()?;
+        check_exact("reserved", self.reserved.into(), 0)
+    }
+}
+
 impl Validate for WorldTruth {
     fn validate(&self) -> Result<(), SampleError> {
         self.header.validate()?;
