@@ -73,6 +73,28 @@ pub struct PoseConfig {
     pub rotation: [[f64; 3]; 3],
 }
 
+impl PoseConfig {
+    /// The transform as a robot-model pose. Only meaningful once [`CheckConfig::check`] passed.
+    pub fn to_pose(&self) -> crate::robot::Pose {
+        let r = &self.rotation;
+        let m = nalgebra::Matrix3::new(
+            r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
+        );
+        let t = nalgebra::Translation3::new(self.translation[0], self.translation[1], self.translation[2]);
+        crate::robot::Pose::from_parts(t, nalgebra::Rotation3::from_matrix_unchecked(m))
+    }
+
+    /// The config form of a pose (rotation rows, translation).
+    pub fn from_pose(pose: &crate::robot::Pose) -> PoseConfig {
+        let m = pose.rotation.matrix();
+        let t = pose.translation.vector;
+        PoseConfig {
+            translation: [t.x, t.y, t.z],
+            rotation: core::array::from_fn(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]),
+        }
+    }
+}
+
 impl CheckConfig for PoseConfig {
     fn check(&self, key: &str) -> Result<(), ConfigError> {
         let tkey = join(key, "translation");
@@ -553,6 +575,17 @@ mod tests {
             .contains("determinant"));
         let nan = [[f64::NAN, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         assert_eq!(check_rotation("r", &nan).unwrap_err().key, "r[0][0]");
+    }
+
+    #[test]
+    fn poses_round_trip_through_the_config_form() {
+        let c = 0.3f64.cos();
+        let s = 0.3f64.sin();
+        let p = PoseConfig { translation: [0.1, -0.2, 0.3], rotation: [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]] };
+        let pose = p.to_pose();
+        let moved = pose.transform_point(&nalgebra::Point3::new(1.0, 0.0, 0.0));
+        assert!((moved.x - (0.1 + c)).abs() < 1e-12 && (moved.z - (0.3 - s)).abs() < 1e-12);
+        assert_eq!(PoseConfig::from_pose(&pose), p);
     }
 
     #[test]

@@ -1,1 +1,73 @@
-fn main() {}
+//! cell-supervisor: wires kinect/skeleton, vision/screws and controller/status to the mode
+//! state machine and publishes supervisor/mode at 100 Hz (each tick, so every change goes out
+//! within one tick).
+
+use anyhow::{Context, Result};
+use cell_runtime::{cli::CellArgs, clock::monotonic_ns, node::CellNode, rt::PeriodicTimer, signals::Shutdown};
+use cell_supervisor::{Supervisor, SupervisorInput};
+use clap::Parser;
+use shared_types::samples::{Mode, TransitionReason};
+use shared_types::streams;
+
+/// The mode supervisor of the screwing cell (Fig. 2 of Cherubini et al., IROS 2013).
+#[derive(Debug, Parser)]
+#[command(after_help = "Example:\n  cell-supervisor --config deploy/config/cell.toml")]
+struct Args {
+    #[command(flatten)]
+    cell: CellArgs,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt().with_writer(std::io::stderr).init();
+    let args = Args::parse();
+    let shutdown = Shutdown::install()?;
+    let (config, ipc) = args.cell.load()?;
+    let node = CellNode::create("supervisor", &ipc)?;
+    let budget = |spec| config.staleness_budget_ns(spec);
+    let mut skeletons = node.every(&streams::KINECT_SKELETON).context("opening kinect/skeleton")?;
+    let mut skeleton_age = node.latest(&streams::KINECT_SKELETON, budget(streams::KINECT_SKELETON.spec))?;
+    let mut screws = node.latest(&streams::VISION_SCREWS, budget(streams::VISION_SCREWS.spec))?;
+    let mut status = node.latest(&streams::CONTROLLER_STATUS, Some(streams::SUPERVISOR_MODE.spec.period_ns() * 5))?;
+    let mut mode_out = node.publisher(&streams::SUPERVISOR_MODE).context("opening supervisor/mode")?;
+    let mut supervisor = Supervisor::new(&config, monotonic_ns());
+    let mut timer = PeriodicTimer::start(streams::SUPERVISOR_MODE.spec.period_ns());
+    cell_runtime::notify::ready();
+    while shutdown.requested().is_none() {
+        timer.wait();
+        let now = monotonic_ns();
+        let skeleton_fresh = skeleton_age.poll(now).is_fresh();
+        let screws_fresh = screws.poll(now).is_fresh();
+        let status_fresh = status.poll(now).is_fresh();
+        let mut latest_skeleton = None;
+        skeletons.drain(now, |k| latest_skeleton = Some(*k));
+        let input = SupervisorInput {
+            now_ns: now,
+            new_skeleton: latest_skeleton.as_ref(),
+            skeleton_fresh,
+            screws: screws.sample().filter(|_| screws_fresh),
+            status: status.sample().filter(|_| status_fresh),
+        };
+        let (state, changed) = supervisor.tick(&input);
+        let state = *state;
+        if changed {
+            tracing::info!(
+                "mode {} (reason {:?}, target {}, hand {:?})",
+                Mode::from_wire(state.mode as u32).map_or("?", Mode::short_name),
+                TransitionReason::from_wire(state.reason as u32),
+                state.target_hole,
+                state.hand_point
+            );
+        }
+        mode_out.publish(now, |m| {
+            m.mode = state.mode as u32;
+            m.reason = state.reason as u32;
+            m.transition_count = state.transitions;
+            m.mode_since_ns = state.since_ns;
+            m.hand_point = state.hand_point;
+            m.target_hole = state.target_hole;
+            m.reserved = 0;
+        })?;
+    }
+    cell_runtime::notify::stopping();
+    Ok(())
+}
