@@ -22,6 +22,7 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod cell;
 pub mod controller;
 pub mod damped;
 pub mod hand_approach;
@@ -29,6 +30,7 @@ pub mod joint_limit_cost;
 pub mod law;
 pub mod otg;
 pub mod params;
+pub mod rt_loop;
 pub mod screw_approach;
 pub mod se3;
 pub mod task;

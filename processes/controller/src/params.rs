@@ -49,3 +49,54 @@ impl Default for ControllerParams {
         }
     }
 }
+
+impl ControllerParams {
+    /// The parameters of the cell described by `config` (`deploy/config/cell.toml`): its
+    /// calibration (E_T_tool, E_T_C), gains, hand workspace and tightening pose.
+    pub fn from_config(config: &shared_types::config::CellConfig) -> Self {
+        use nalgebra::Vector3;
+        let c = &config.controller;
+        let defaults = ControllerParams::default();
+        let robot = Lwr4 {
+            e_t_tool: config.calibration.tool_in_flange.to_pose(),
+            e_t_c: config.calibration.camera_in_flange.to_pose(),
+            ..defaults.robot
+        };
+        let s = &config.supervisor;
+        let t = &config.tightening;
+        ControllerParams {
+            robot,
+            period: 1.0 / c.rate_hz,
+            gains: Gains { task: c.task_gain, joint_limits: c.joint_limit_gain },
+            damping: DampingParams { lambda_max: c.damping_max, epsilon: c.damping_epsilon, ..defaults.damping },
+            velocity_fraction: c.velocity_fraction,
+            b_r_e_star: facing_the_flank(config.flank.distance_m),
+            hand: HandApproachParams {
+                c_x_h_star: Vector3::from(c.hand_in_camera),
+                workspace: crate::hand_approach::HandWorkspace {
+                    min: Vector3::from(s.hand_workspace_min),
+                    max: Vector3::from(s.hand_workspace_max),
+                },
+            },
+            screw: ScrewApproachParams { e_z_s_star: c.screw_standoff_m, min_depth: c.screw_min_depth_m },
+            tightening: TighteningParams {
+                approach: Vector3::from(t.approach),
+                retreat: t.retreat_m,
+                dwell_ticks: (t.dwell_s * c.rate_hz).round() as u32,
+                reached: t.reached_error,
+            },
+            converged: c.converged_error,
+        }
+    }
+}
+
+/// `B_R_E*` for a flank at signed position `distance_m` along base Y: the tool axis z_E points
+/// at the flank (the default rotation faces -Y; a flank on +Y turns it half a turn about z_B).
+pub fn facing_the_flank(distance_m: f64) -> Rotation3<f64> {
+    let towards_minus_y = flank_facing_rotation();
+    if distance_m < 0.0 {
+        towards_minus_y
+    } else {
+        Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), core::f64::consts::PI) * towards_minus_y
+    }
+}

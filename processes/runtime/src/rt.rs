@@ -26,6 +26,14 @@ pub enum RtSetupError {
     /// prctl(PR_SET_TIMERSLACK) failed (errno).
     #[error("PR_SET_TIMERSLACK failed (errno {0})")]
     TimerSlack(i32),
+    /// sched_setaffinity refused the CPU (errno).
+    #[error("cannot pin to CPU {cpu} (errno {errno})")]
+    Affinity {
+        /// The CPU asked for.
+        cpu: usize,
+        /// errno.
+        errno: i32,
+    },
 }
 
 fn errno() -> i32 {
@@ -62,6 +70,23 @@ pub fn set_timer_slack_ns(slack_ns: u64) -> Result<(), RtSetupError> {
     // SAFETY: plain prctl with an integer argument.
     if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, slack_ns as libc::c_ulong, 0, 0, 0) } != 0 {
         return Err(RtSetupError::TimerSlack(errno()));
+    }
+    Ok(())
+}
+
+/// Pins the calling thread to one CPU (`CPUAffinity=` does the same for a whole unit).
+pub fn pin_to_cpu(cpu: usize) -> Result<(), RtSetupError> {
+    // SAFETY: a zeroed cpu_set_t is empty; CPU_SET and sched_setaffinity get valid pointers.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if cpu >= 8 * core::mem::size_of::<libc::cpu_set_t>() {
+            return Err(RtSetupError::Affinity { cpu, errno: libc::EINVAL });
+        }
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc != 0 {
+        return Err(RtSetupError::Affinity { cpu, errno: errno() });
     }
     Ok(())
 }

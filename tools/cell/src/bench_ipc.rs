@@ -119,16 +119,11 @@ fn print_result(args: &BenchIpcArgs, iceoryx2: &ChildReport, uds: &ChildReport) 
     }
 }
 
-/// Pins the calling process to one CPU (publisher on 0, subscriber on 1 when there are two),
-/// so neither transport pays for migrations or for sharing a core with its peer.
+/// Pins the publisher to CPU 0 and the subscriber to CPU 1 (when there are two), so neither
+/// transport pays for migrations or for sharing a core with its peer.
 fn pin_to_cpu(cpu: usize) {
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    // SAFETY: a zeroed cpu_set_t is empty; CPU_SET and sched_setaffinity get valid pointers.
-    unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        libc::CPU_SET(cpu % cpus, &mut set);
-        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
-    }
+    let _ = cell_runtime::rt::pin_to_cpu(cpu % cpus);
 }
 
 fn tempfile_dir() -> Result<std::path::PathBuf> {

@@ -1,0 +1,161 @@
+//! cell-controller: the hard-real-time joint controller. Opens every port, sets up the RT
+//! thread, then runs [`rt_loop::run_tick`] on an absolute 1 kHz timer. The outputs go through
+//! a wait-free triple buffer to a publishing thread; logging and the systemd watchdog live on
+//! a side thread that only reads atomics the loop writes.
+
+use anyhow::{Context, Result};
+use cell_controller::cell::{CellController, TickOutcome};
+use cell_controller::rt_loop::{run_tick, InputPorts, LoopStats, OutputPorts, TickOutputs};
+use cell_controller::ControllerParams;
+use cell_runtime::{cli::CellArgs, clock::monotonic_ns, node::{CellNode, IpcSettings}, rt, signals::Shutdown};
+use shared_types::config::CellConfig;
+use clap::Parser;
+use shared_types::samples::HaltReason;
+use shared_types::streams;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering::Relaxed};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// The 1 kHz joint controller of the screwing cell.
+#[derive(Debug, Parser)]
+#[command(after_help = "Example:\n  cell-controller --config deploy/config/cell.toml\n  cell rearm   # clears its fault latch once every input is healthy")]
+struct Args {
+    #[command(flatten)]
+    cell: CellArgs,
+}
+
+/// Longest a terminating controller keeps stopping before it exits anyway.
+const STOP_DEADLINE: Duration = Duration::from_secs(5);
+
+/// What the loop shares with the side thread.
+#[derive(Default)]
+struct Shared {
+    ticks: AtomicU64,
+    latch: AtomicU32,
+    done: AtomicBool,
+}
+
+fn open_inputs(node: &CellNode, config: &CellConfig) -> Result<InputPorts> {
+    let budget = |spec| config.staleness_budget_ns(spec);
+    Ok(InputPorts {
+        state: node.latest(&streams::ROBOT_STATE, budget(streams::ROBOT_STATE.spec))?,
+        mode: node.latest(&streams::SUPERVISOR_MODE, budget(streams::SUPERVISOR_MODE.spec))?,
+        screws: node.latest(&streams::VISION_SCREWS, budget(streams::VISION_SCREWS.spec))?,
+        skeleton: node.latest(&streams::KINECT_SKELETON, budget(streams::KINECT_SKELETON.spec))?,
+        rearm: node.latest(&streams::OPERATOR_REARM, None)?,
+    })
+}
+
+/// The publishing thread: owns the output ports (iceoryx2 ports stay on the thread that made
+/// them) and publishes each tick's outputs when the RT thread unparks it.
+fn publishing_thread(
+    ipc: IpcSettings,
+    mut outputs: triple_buffer::Output<TickOutputs>,
+    shared: Arc<Shared>,
+) -> Result<std::thread::JoinHandle<()>> {
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let handle = std::thread::spawn(move || {
+        let opened = (|| -> Result<(CellNode, OutputPorts)> {
+            let node = CellNode::create("controller-out", &ipc)?;
+            let command = node.publisher(&streams::ROBOT_COMMAND)?;
+            let status = node.publisher(&streams::CONTROLLER_STATUS)?;
+            Ok((node, OutputPorts { command, status }))
+        })();
+        let (_node, mut ports) = match opened {
+            Ok(opened) => {
+                let _ = ready_tx.send(Ok(()));
+                opened
+            }
+            Err(e) => {
+                let _ = ready_tx.send(Err(e));
+                return;
+            }
+        };
+        while !shared.done.load(Relaxed) {
+            std::thread::park_timeout(Duration::from_millis(5));
+            if outputs.update() && outputs.output_buffer().time_ns != 0 {
+                if let Err(e) = ports.publish(outputs.output_buffer()) {
+                    tracing::error!("publishing the command failed: {e}");
+                }
+            }
+        }
+    });
+    ready_rx.recv().context("the publishing thread died")??;
+    Ok(handle)
+}
+
+/// Logs latch changes and feeds the systemd watchdog while the loop's tick counter moves.
+fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let interval = cell_runtime::notify::watchdog_interval().map(|w| w / 2);
+        let (mut ticks, mut latch) = (0, u32::MAX);
+        while !shared.done.load(Relaxed) {
+            std::thread::sleep(interval.unwrap_or(Duration::from_millis(100)).min(Duration::from_millis(100)));
+            let now = shared.ticks.load(Relaxed);
+            if interval.is_some() && now != ticks {
+                cell_runtime::notify::watchdog();
+            }
+            ticks = now;
+            let l = shared.latch.load(Relaxed);
+            if l != latch {
+                latch = l;
+                tracing::warn!("halt latch: {:?}", HaltReason::from_wire(l).unwrap_or(HaltReason::None));
+            }
+        }
+    })
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt().with_writer(std::io::stderr).init();
+    let args = Args::parse();
+    let shutdown = Shutdown::install()?;
+    let (config, ipc) = args.cell.load()?;
+    let node = CellNode::create("controller", &ipc)?;
+    let mut ports = open_inputs(&node, &config).context("opening the controller's inputs")?;
+    let mut cell = CellController::new(ControllerParams::from_config(&config));
+    let shared = Arc::new(Shared::default());
+    let side = side_thread(Arc::clone(&shared));
+    let (mut handoff, outputs) = triple_buffer::triple_buffer(&TickOutputs::default());
+    let publisher = publishing_thread(ipc.clone(), outputs, Arc::clone(&shared)).context("opening the controller's outputs")?;
+    let publisher_thread = publisher.thread().clone();
+    let mut out = TickOutputs::default();
+    let setup = rt::setup_rt_thread(config.controller.rt_priority, 512 * 1024);
+    for step in [setup.memory, setup.fifo, setup.timer_slack].into_iter().filter_map(Result::err) {
+        tracing::warn!("real-time set-up incomplete: {step}");
+    }
+    if let Some(cpu) = config.controller.cpu {
+        rt::pin_to_cpu(cpu).unwrap_or_else(|e| tracing::warn!("{e}"));
+    }
+    let period_ns = (1e9 / config.controller.rate_hz) as u64;
+    let mut stats = LoopStats::default();
+    let mut timer = rt::PeriodicTimer::start(period_ns);
+    let mut stop_by: Option<u64> = None;
+    cell_runtime::notify::ready();
+    loop {
+        let tick = timer.wait();
+        stats.woke(&tick);
+        let now = monotonic_ns();
+        let terminate = shutdown.requested().is_some();
+        let outcome = run_tick(&mut ports, &mut cell, &stats, now, terminate, &mut out);
+        if outcome != TickOutcome::NoState {
+            handoff.write(out);
+            publisher_thread.unpark();
+        }
+        stats.computed(monotonic_ns() - now, period_ns);
+        shared.ticks.store(stats.ticks, Relaxed);
+        shared.latch.store(cell.latch().map_or(0, |r| r as u32), Relaxed);
+        if terminate {
+            let deadline = *stop_by.get_or_insert(now + STOP_DEADLINE.as_nanos() as u64);
+            let at_rest = matches!(outcome, TickOutcome::Commanded { halted_at_rest: true } | TickOutcome::NoState);
+            if at_rest || now >= deadline {
+                break;
+            }
+        }
+    }
+    shared.done.store(true, Relaxed);
+    publisher_thread.unpark();
+    let _ = publisher.join();
+    let _ = side.join();
+    cell_runtime::notify::stopping();
+    Ok(())
+}

@@ -1,0 +1,151 @@
+//! One tick of the RT process: read every input without blocking, run [`CellController`], and
+//! hand the command and status to the publishing thread.
+//!
+//! iceoryx2 0.10 allocates a small reference count on every loan (`Publisher::loan_uninit`,
+//! found by `tests/rt_loop_no_alloc.rs`), so the RT thread never publishes itself: it writes
+//! into a wait-free triple buffer and unparks the publishing thread, which owns the output
+//! ports. Reading (`Latest::poll`) does not allocate and stays on the RT thread. Nothing on the
+//! RT side allocates, locks, logs or blocks.
+
+use crate::cell::{CellController, CellInputs, Input, TickOutcome};
+use cell_runtime::ports::{Freshness, Latest, PublishError, Publisher};
+use cell_runtime::rt::{LatencyHistogram, Tick};
+use shared_types::samples::{
+    ControllerStatus, KinectSkeleton, Payload, RearmRequest, RobotCommand, RobotState, ScrewTable,
+    SupervisorMode,
+};
+
+/// The controller's input ports, every one opened before the loop starts.
+#[derive(Debug)]
+pub struct InputPorts {
+    /// robot/state.
+    pub state: Latest<RobotState>,
+    /// supervisor/mode.
+    pub mode: Latest<SupervisorMode>,
+    /// vision/screws.
+    pub screws: Latest<ScrewTable>,
+    /// kinect/skeleton (its freshness only).
+    pub skeleton: Latest<KinectSkeleton>,
+    /// operator/rearm.
+    pub rearm: Latest<RearmRequest>,
+}
+
+/// The controller's output ports, owned by the publishing thread.
+#[derive(Debug)]
+pub struct OutputPorts {
+    /// robot/command.
+    pub command: Publisher<RobotCommand>,
+    /// controller/status.
+    pub status: Publisher<ControllerStatus>,
+}
+
+/// What one tick hands to the publishing thread.
+#[derive(Debug, Clone, Copy)]
+pub struct TickOutputs {
+    /// The tick's time [ns]; 0 before the first command.
+    pub time_ns: u64,
+    /// The joint command.
+    pub command: RobotCommand,
+    /// The status.
+    pub status: ControllerStatus,
+}
+
+impl Default for TickOutputs {
+    fn default() -> Self {
+        TickOutputs { time_ns: 0, command: bytemuck::Zeroable::zeroed(), status: bytemuck::Zeroable::zeroed() }
+    }
+}
+
+impl OutputPorts {
+    /// Publishes one tick's outputs (the publishing thread; allocates inside iceoryx2).
+    pub fn publish(&mut self, out: &TickOutputs) -> Result<(), PublishError> {
+        // The publisher stamps the headers after the fill.
+        self.command.publish(out.time_ns, |c| *c = out.command)?;
+        self.status.publish(out.time_ns, |s| *s = out.status)?;
+        Ok(())
+    }
+}
+
+/// Loop statistics, published in controller/status.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LoopStats {
+    /// Wake-up latencies.
+    pub wakeup: LatencyHistogram,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that woke a period late or computed longer than a period.
+    pub overruns: u64,
+    /// Compute time of the previous tick [ns].
+    pub compute_ns: u64,
+    /// Worst compute time [ns].
+    pub compute_ns_max: u64,
+}
+
+impl LoopStats {
+    /// Records a wake-up.
+    pub fn woke(&mut self, tick: &Tick) {
+        self.ticks += 1;
+        self.wakeup.record(tick.wakeup_latency_ns);
+        if tick.missed_periods > 0 {
+            self.overruns += 1;
+        }
+    }
+
+    /// Records the compute time of the tick that just ended.
+    pub fn computed(&mut self, ns: u64, period_ns: u64) {
+        self.compute_ns = ns;
+        self.compute_ns_max = self.compute_ns_max.max(ns);
+        if ns > period_ns {
+            self.overruns += 1;
+        }
+    }
+}
+
+fn input<T: Payload>(reader: &mut Latest<T>, now_ns: u64) -> Input<&T> {
+    match reader.poll(now_ns) {
+        Freshness::NoData => Input::Missing,
+        Freshness::Fresh { .. } => reader.sample().map_or(Input::Missing, Input::Fresh),
+        Freshness::Stale { .. } => reader.sample().map_or(Input::Missing, Input::Stale),
+    }
+}
+
+fn rejected<T: Payload>(reader: &Latest<T>) -> u64 {
+    let c = reader.counters();
+    c.invalid + c.out_of_order
+}
+
+/// Runs one tick at `now_ns`, writing its outputs into `out` (untouched on `NoState`).
+pub fn run_tick(
+    ports: &mut InputPorts,
+    cell: &mut CellController,
+    stats: &LoopStats,
+    now_ns: u64,
+    terminate: bool,
+    out: &mut TickOutputs,
+) -> TickOutcome {
+    let skeleton_fresh = ports.skeleton.poll(now_ns).is_fresh();
+    ports.rearm.poll(now_ns);
+    let rejected_samples = rejected(&ports.state) + rejected(&ports.mode) + rejected(&ports.screws);
+    let rearm_requests = ports.rearm.counters().received;
+    let inputs = CellInputs {
+        state: input(&mut ports.state, now_ns),
+        mode: input(&mut ports.mode, now_ns),
+        screws: input(&mut ports.screws, now_ns),
+        skeleton_fresh,
+        rejected_samples,
+        rearm_requests,
+        terminate,
+    };
+    let outcome = cell.tick(&inputs, &mut out.command, &mut out.status);
+    if outcome != TickOutcome::NoState {
+        out.time_ns = now_ns;
+        let status = &mut out.status;
+        status.ticks = stats.ticks;
+        status.overruns = stats.overruns;
+        status.wakeup_histogram = stats.wakeup.buckets;
+        status.compute_ns = stats.compute_ns;
+        status.compute_ns_max = stats.compute_ns_max;
+        status.wakeup_ns_max = stats.wakeup.max_ns;
+    }
+    outcome
+}
