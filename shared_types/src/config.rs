@@ -428,6 +428,10 @@ pub struct ProcessConfig {
     pub args: Vec<String>,
     /// Restart policy.
     pub role: ProcessRole,
+    /// Whether `cell run --scenario FILE` hands it `--scenario FILE` (the simulation's
+    /// processes and sources).
+    #[serde(default)]
+    pub takes_scenario: bool,
 }
 
 /// `[launcher]`: how `cell run` supervises the cell, in systemd's terms.
@@ -489,6 +493,41 @@ impl CheckConfig for LauncherConfig {
     }
 }
 
+/// `[vision]`: what screw vision knows of the hole, screw and tool it looks at (paper, IV-B).
+/// Sizes are the parts' nominal dimensions, never fitted to a scenario; the detector derives
+/// its blob-size limits from them, the intrinsics and the flank distance.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisionConfig {
+    /// Diameter of a hole in the flank [m].
+    pub hole_diameter_m: f64,
+    /// Diameter of a screw (head and shaft) [m] (4 mm in the paper).
+    pub screw_diameter_m: f64,
+    /// Diameter of the tool body, flange to tip [m] (14 mm in the paper); it occludes holes.
+    pub tool_diameter_m: f64,
+    /// A hole patch whose normalised cross-correlation with the previous image falls below
+    /// this may hold a new screw, in (-1, 1).
+    pub ncc_threshold: f64,
+    /// Relative error allowed on a blob's projected diameter (calibration, tilt, blur), in
+    /// (0, 1).
+    pub size_tolerance: f64,
+}
+
+impl CheckConfig for VisionConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        check_number(&join(key, "hole_diameter_m"), self.hole_diameter_m, 0.001, 0.1)?;
+        check_number(
+            &join(key, "screw_diameter_m"),
+            self.screw_diameter_m,
+            0.0005,
+            self.hole_diameter_m,
+        )?;
+        check_number(&join(key, "tool_diameter_m"), self.tool_diameter_m, 0.001, 0.2)?;
+        check_number(&join(key, "ncc_threshold"), self.ncc_threshold, -0.99, 0.99)?;
+        check_number(&join(key, "size_tolerance"), self.size_tolerance, 0.01, 0.9)
+    }
+}
+
 /// The whole of `cell.toml`.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -514,6 +553,8 @@ pub struct CellConfig {
     pub supervisor: SupervisorConfig,
     /// `[launcher]`.
     pub launcher: LauncherConfig,
+    /// `[vision]`.
+    pub vision: VisionConfig,
 }
 
 impl CheckConfig for CellConfig {
@@ -538,7 +579,8 @@ impl CheckConfig for CellConfig {
         self.controller.check(&join(key, "controller"))?;
         self.tightening.check(&join(key, "tightening"))?;
         self.supervisor.check(&join(key, "supervisor"))?;
-        self.launcher.check(&join(key, "launcher"))
+        self.launcher.check(&join(key, "launcher"))?;
+        self.vision.check(&join(key, "vision"))
     }
 }
 

@@ -6,6 +6,7 @@ mod bench_ipc;
 mod check;
 mod launcher;
 mod probe;
+mod rearm;
 
 use clap::{Parser, Subcommand};
 
@@ -25,6 +26,8 @@ struct Cli {
 enum Command {
     /// Start the cell's processes and supervise them until SIGINT/SIGTERM or --duration.
     Run(launcher::RunArgs),
+    /// Clear the controller's fault latch (only honoured while every input is healthy).
+    Rearm(rearm::RearmArgs),
     /// Validate config files and print the stream table.
     Check(check::CheckArgs),
     /// Measure the cell's building blocks.
@@ -54,6 +57,7 @@ fn main() {
     let result = match cli.command {
         Command::Run(args) => launcher::run(args),
         Command::Check(args) => check::run(args),
+        Command::Rearm(args) => rearm::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),
         Command::Probe(cmd) => probe::run(cmd),

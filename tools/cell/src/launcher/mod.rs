@@ -6,12 +6,19 @@
 //! or at `--duration`, children are stopped in reverse start order: SIGTERM, then SIGKILL
 //! after the stop timeout, and every one is reaped.
 
+mod observe;
 mod policy;
+mod summary;
 
 use anyhow::{bail, Context, Result};
 use cell_runtime::cli::CellArgs;
 use cell_runtime::clock::monotonic_ns;
+use cell_runtime::node::CellNode;
 use cell_runtime::signals::Shutdown;
+use observe::Observer;
+use shared_types::samples::HaltReason;
+use shared_types::scenario::Scenario;
+use shared_types::streams;
 use policy::{on_exit, ExitAction, StartHistory};
 use shared_types::config::{LauncherConfig, ProcessConfig};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -21,14 +28,30 @@ use std::time::Duration;
 
 /// Arguments of `cell run`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell run --config deploy/config/cell.toml --duration 60")]
+#[command(after_help = "Examples:\n  cell run                       # the paper's experiment, three_screws.toml\n  cell run --scenario deploy/scenarios/dim_light.toml --out out/dim\n  cell run --config calibrated.toml --scenario deploy/scenarios/calibration_error.toml")]
 pub struct RunArgs {
     #[command(flatten)]
     cell: CellArgs,
-    /// Stop the cell after this many seconds (default: run until SIGINT/SIGTERM).
+    /// The simulated experiment, handed to the processes with `takes_scenario`.
+    #[arg(long, default_value = "deploy/scenarios/three_screws.toml")]
+    scenario: PathBuf,
+    /// Where summary.json goes (default: out/<scenario name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Stop after this many seconds (default: when every scripted screw is touched, or at
+    /// the scenario's timeout).
     #[arg(long)]
     duration: Option<f64>,
+    /// Do not arm the controller at start-up (then `cell rearm` does it).
+    #[arg(long)]
+    no_arm: bool,
 }
+
+/// Time the cell keeps running after the last touch, so the retreat and any late collision
+/// are seen.
+const SETTLE_NS: u64 = 3_000_000_000;
+/// Interval between start-up re-arm requests while the controller refuses them.
+const ARM_RETRY_NS: u64 = 500_000_000;
 
 /// How often the launcher looks at its children.
 const POLL: Duration = Duration::from_millis(20);
@@ -45,39 +68,73 @@ struct Managed {
 struct Launcher {
     config: LauncherConfig,
     child_args: Vec<String>,
+    scenario_args: Vec<String>,
     processes: Vec<Managed>,
     t0_ns: u64,
     failed: bool,
 }
 
-/// Runs the cell until a signal, the duration, or a process whose exit ends the run.
+/// Runs the cell until a signal, the duration, the end of the experiment, or a process whose
+/// exit ends the run. Exit code 0 only if every scripted screw was touched without collision.
 pub fn run(args: RunArgs) -> Result<i32> {
     let shutdown = Shutdown::install()?;
     let (config, ipc) = args.cell.load()?;
     let config_path = std::fs::canonicalize(&args.cell.config)?;
-    let dir = binary_dir()?;
-    let processes = resolve_binaries(&config.launcher.processes, &dir)?;
+    let sim = config.launcher.processes.iter().any(|p| p.takes_scenario);
+    let scenario: Option<Scenario> = match sim {
+        true => Some(cell_runtime::config::load(&args.scenario)?),
+        false => None,
+    };
+    let scenario_path = std::fs::canonicalize(&args.scenario).unwrap_or(args.scenario.clone());
+    let processes = resolve_binaries(&config.launcher.processes, &binary_dir()?)?;
+    let t0_ns = monotonic_ns();
     let mut launcher = Launcher {
         config: config.launcher.clone(),
         child_args: CellArgs::to_child_args(&config_path, &ipc),
+        scenario_args: vec!["--scenario".into(), scenario_path.display().to_string()],
         processes,
-        t0_ns: monotonic_ns(),
+        t0_ns,
         failed: false,
     };
-    launcher.say(&format!(
-        "cell {:?}: iceoryx2 root {} prefix {}",
-        config.cell.name, ipc.root_path, ipc.prefix
-    ));
+    launcher.say(&format!("cell {:?}: iceoryx2 root {} prefix {}", config.cell.name, ipc.root_path, ipc.prefix));
+    let node = CellNode::create("cell-run", &ipc)?;
+    let mut observer = Observer::new(&node, t0_ns).context("observing the cell")?;
+    let mut arm = (!args.no_arm).then(|| node.publisher(&streams::OPERATOR_REARM)).transpose()?;
+    let mut last_arm_ns = 0;
     for i in 0..launcher.processes.len() {
         launcher.start(i)?;
     }
-    let end_ns = args.duration.map(|s| launcher.t0_ns + (s * 1e9) as u64);
+    let screws = scenario.as_ref().map_or(0, |s| s.operator.insertions.len());
+    let timeout_s = args.duration.or(scenario.as_ref().map(|s| s.scenario.timeout_s));
+    let end_ns = timeout_s.map(|s| t0_ns + (s * 1e9) as u64);
+    let mut done_at: Option<u64> = None;
     let reason = loop {
+        let now = monotonic_ns();
+        observer.poll(now, &mut |line| launcher.say(&line));
+        if let Some(publisher) = arm.as_mut() {
+            match observer.last_status.map(|s| (s.halt_latched, s.halt_reason)) {
+                Some((0, _)) => arm = None,
+                Some((1, r)) if r == HaltReason::AwaitingRearm as u32 && now >= last_arm_ns + ARM_RETRY_NS => {
+                    last_arm_ns = now;
+                    publisher.publish(now, |r| {
+                        r.requester_pid = std::process::id();
+                        r.reserved = 0;
+                    })?;
+                }
+                _ => {}
+            }
+        }
+        if sim && screws > 0 && observer.touches.len() >= screws {
+            let settled = *done_at.get_or_insert(now) + SETTLE_NS;
+            if now >= settled {
+                break "every scripted screw was touched".to_string();
+            }
+        }
         if let Some(sig) = shutdown.requested() {
             break format!("signal {sig}");
         }
-        if end_ns.is_some_and(|end| monotonic_ns() >= end) {
-            break "duration reached".to_string();
+        if end_ns.is_some_and(|end| now >= end) {
+            break "time is up".to_string();
         }
         if let Some(reason) = launcher.supervise()? {
             launcher.failed = true;
@@ -87,7 +144,20 @@ pub fn run(args: RunArgs) -> Result<i32> {
     };
     launcher.say(&format!("stopping the cell: {reason}"));
     launcher.stop_all();
-    Ok(if launcher.failed { 1 } else { 0 })
+    observer.poll(monotonic_ns(), &mut |line| launcher.say(&line));
+    let Some(scenario) = scenario else { return Ok(if launcher.failed { 1 } else { 0 }) };
+    let out = args.out.unwrap_or_else(|| PathBuf::from("out").join(&scenario.scenario.name));
+    let summary = summary::Summary::new(&scenario.scenario.name, screws, &observer, (monotonic_ns() - t0_ns) as f64 / 1e9);
+    summary.write(&out)?;
+    launcher.say(&format!(
+        "{} of {} screws touched, {} collisions, {} fault halts; summary in {}",
+        summary.screws_touched,
+        summary.screws_total,
+        summary.collisions,
+        summary.fault_halts.len(),
+        out.join("summary.json").display()
+    ));
+    Ok(if summary.success() && !launcher.failed { 0 } else { 1 })
 }
 
 fn binary_dir() -> Result<PathBuf> {
@@ -140,6 +210,9 @@ impl Launcher {
         let p = &mut self.processes[i];
         let mut cmd = Command::new(&p.binary);
         cmd.args(&p.spec.args).args(&self.child_args);
+        if p.spec.takes_scenario {
+            cmd.args(&self.scenario_args);
+        }
         // SAFETY: only async-signal-safe calls between fork and exec.
         unsafe {
             cmd.pre_exec(move || {

@@ -1,0 +1,214 @@
+//! What `cell run` watches while the cell works: mode transitions, screw events, fault
+//! halts and the controller's loop statistics, read from the streams like any tool would.
+//! It prints a line per event and produces `summary.json`.
+
+use cell_runtime::node::CellNode;
+use cell_runtime::ports::{Every, PortOpenError};
+use serde::Serialize;
+use shared_types::samples::{
+    contact, ControllerStatus, HaltReason, HoleState, Mode, SupervisorMode, TransitionReason, WorldTruth, LATENCY_BUCKETS,
+};
+use shared_types::streams;
+
+/// One mode change.
+#[derive(Debug, Clone, Serialize)]
+pub struct Transition {
+    /// Seconds since the run started.
+    pub t: f64,
+    /// Previous mode.
+    pub from: &'static str,
+    /// New mode.
+    pub to: &'static str,
+    /// Why.
+    pub reason: String,
+}
+
+/// A touched screw.
+#[derive(Debug, Clone, Serialize)]
+pub struct Touch {
+    /// Seconds since the run started.
+    pub t: f64,
+    /// Hole id.
+    pub hole: u32,
+    /// Tool/screw axis offset at the touch [mm].
+    pub offset_mm: f64,
+}
+
+/// A latched fault halt of the controller.
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultHalt {
+    /// Seconds since the run started.
+    pub t: f64,
+    /// The halt reason.
+    pub reason: String,
+}
+
+/// Loop statistics of the controller over the run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ControllerSummary {
+    /// Measured tick rate [Hz].
+    pub rate_hz: f64,
+    /// Overruns reported by the controller.
+    pub overruns: u64,
+    /// Wake-up latency p99 (upper bound of its histogram bucket) [us].
+    pub wakeup_p99_us: f64,
+    /// Compute time p99 over the ticks seen [us].
+    pub step_p99_us: f64,
+}
+
+/// Reads the streams of a running cell.
+pub struct Observer {
+    modes: Every<SupervisorMode>,
+    status: Every<ControllerStatus>,
+    truth: Every<WorldTruth>,
+    t0_ns: u64,
+    mode: Mode,
+    transitions_seen: u64,
+    /// Mode changes.
+    pub transitions: Vec<Transition>,
+    /// Touched screws.
+    pub touches: Vec<Touch>,
+    /// Collisions (rising edges of a collision contact).
+    pub collisions: u64,
+    /// Fault halts (latch rising edges, start-up latch excluded).
+    pub fault_halts: Vec<FaultHalt>,
+    latched: Option<u32>,
+    /// The newest controller status.
+    pub last_status: Option<ControllerStatus>,
+    first_status: Option<(u64, u64)>,
+    compute_ns: Vec<u64>,
+    hole_states: [u32; shared_types::samples::MAX_HOLES],
+    last_contact: (u32, i32, [f64; 3]),
+    /// Holes the truth shows (for "all screws touched").
+    pub truth_holes: usize,
+}
+
+impl Observer {
+    /// Opens the readers on `node`; `t0_ns` is the run's start.
+    pub fn new(node: &CellNode, t0_ns: u64) -> Result<Observer, PortOpenError> {
+        Ok(Observer {
+            modes: node.every(&streams::SUPERVISOR_MODE)?,
+            status: node.every(&streams::CONTROLLER_STATUS)?,
+            truth: node.every(&streams::WORLD_TRUTH)?,
+            t0_ns,
+            mode: Mode::Halt,
+            transitions_seen: 0,
+            transitions: Vec::new(),
+            touches: Vec::new(),
+            collisions: 0,
+            fault_halts: Vec::new(),
+            latched: None,
+            last_status: None,
+            first_status: None,
+            compute_ns: Vec::new(),
+            hole_states: [0; shared_types::samples::MAX_HOLES],
+            last_contact: (contact::NONE, -1, [0.0; 3]),
+            truth_holes: 0,
+        })
+    }
+
+    fn t(&self, ns: u64) -> f64 {
+        ns.saturating_sub(self.t0_ns) as f64 / 1e9
+    }
+
+    /// Takes everything new; calls `say` with a line per event.
+    pub fn poll(&mut self, now_ns: u64, say: &mut dyn FnMut(String)) {
+        let mut modes = Vec::new();
+        self.modes.drain(now_ns, |m| modes.push(*m));
+        for m in modes {
+            self.on_mode(&m, say);
+        }
+        let mut statuses = Vec::new();
+        self.status.drain(now_ns, |s| statuses.push(*s));
+        for s in statuses {
+            self.on_status(&s, say);
+        }
+        let mut truths = Vec::new();
+        self.truth.drain(now_ns, |w| truths.push(*w));
+        for w in truths {
+            self.on_truth(&w, say);
+        }
+    }
+
+    fn on_mode(&mut self, m: &SupervisorMode, say: &mut dyn FnMut(String)) {
+        if m.transition_count == self.transitions_seen && Mode::from_wire(m.mode) == Some(self.mode) {
+            return;
+        }
+        self.transitions_seen = m.transition_count;
+        let to = Mode::from_wire(m.mode).unwrap_or(Mode::Halt);
+        if to == self.mode {
+            return;
+        }
+        let reason = TransitionReason::from_wire(m.reason).map_or("?".into(), |r| format!("{r:?}"));
+        let t = self.t(m.header.source_time_ns);
+        let error = self.last_status.map_or(0.0, |s| s.task_error.iter().map(|e| e * e).sum::<f64>().sqrt());
+        say(format!(
+            "t={t:7.2}s mode {} -> {} ({reason}), screw {}, final error {error:.4}",
+            self.mode.short_name(),
+            to.short_name(),
+            m.target_hole
+        ));
+        self.transitions.push(Transition { t, from: self.mode.short_name(), to: to.short_name(), reason });
+        self.mode = to;
+    }
+
+    fn on_status(&mut self, s: &ControllerStatus, say: &mut dyn FnMut(String)) {
+        self.first_status.get_or_insert((s.header.source_time_ns, s.ticks));
+        self.compute_ns.push(s.compute_ns);
+        let latched = (s.halt_latched == 1).then_some(s.halt_reason);
+        if latched != self.latched {
+            let reason = HaltReason::from_wire(s.halt_reason).map_or("?".into(), |r| format!("{r:?}"));
+            let t = self.t(s.header.source_time_ns);
+            match latched {
+                Some(r) if r != HaltReason::AwaitingRearm as u32 => {
+                    say(format!("t={t:7.2}s FAULT HALT: {reason}"));
+                    self.fault_halts.push(FaultHalt { t, reason });
+                }
+                Some(_) => say(format!("t={t:7.2}s controller waiting for re-arm")),
+                None => say(format!("t={t:7.2}s controller armed")),
+            }
+            self.latched = latched;
+        }
+        self.last_status = Some(*s);
+    }
+
+    fn on_truth(&mut self, w: &WorldTruth, say: &mut dyn FnMut(String)) {
+        let t = self.t(w.header.source_time_ns);
+        self.truth_holes = w.hole_count as usize;
+        for hole in &w.holes[..w.hole_count as usize] {
+            let i = hole.id as usize % self.hole_states.len();
+            let tightened = HoleState::Tightened as u32;
+            if hole.state == tightened && self.hole_states[i] != tightened {
+                let offset_mm = if w.contact_hole == hole.id as i32 { w.contact_axis_offset * 1e3 } else { f64::NAN };
+                say(format!("t={t:7.2}s screw {} touched, axis offset {offset_mm:.2} mm", hole.id));
+                self.touches.push(Touch { t, hole: hole.id, offset_mm });
+            } else if hole.state == HoleState::Inserted as u32 && self.hole_states[i] != hole.state {
+                say(format!("t={t:7.2}s screw {} inserted", hole.id));
+            }
+            self.hole_states[i] = hole.state;
+        }
+        let now_contact = (w.contact, w.contact_hole, w.contact_position);
+        if w.contact == contact::COLLISION && now_contact != self.last_contact {
+            self.collisions += 1;
+            say(format!("t={t:7.2}s COLLISION at {:?} (hole {})", w.contact_position, w.contact_hole));
+        }
+        self.last_contact = now_contact;
+    }
+
+    /// The controller's loop statistics over the run.
+    pub fn controller_summary(&self) -> ControllerSummary {
+        let Some(last) = self.last_status else { return ControllerSummary::default() };
+        let (t0, ticks0) = self.first_status.unwrap_or((0, 0));
+        let dt = last.header.source_time_ns.saturating_sub(t0) as f64 / 1e9;
+        let mut compute = self.compute_ns.clone();
+        compute.sort_unstable();
+        let p99 = compute.get(((compute.len().max(1) - 1) as f64 * 0.99) as usize).copied().unwrap_or(0);
+        let buckets: &[u32; LATENCY_BUCKETS] = &last.wakeup_histogram;
+        ControllerSummary {
+            rate_hz: if dt > 0.0 { (last.ticks - ticks0) as f64 / dt } else { 0.0 },
+            overruns: last.overruns,
+            wakeup_p99_us: cell_runtime::rt::LatencyHistogram::quantile_of(buckets, 0.99) as f64 / 1e3,
+            step_p99_us: p99 as f64 / 1e3,
+        }
+    }
+}
