@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs the system packages robotcell builds against, if they are missing:
-# OpenCV (libopencv-dev) and clang/libclang (for the opencv crate's binding generator).
+# OpenCV (libopencv-dev), clang/libclang (for the opencv crate's binding generator) and
+# systemd-analyze (the unit tests verify deploy/systemd).
 # Debian 12; runs apt-get as root, or through sudo.
 set -euo pipefail
 
@@ -9,6 +10,7 @@ pkg-config --exists opencv4 2>/dev/null || missing+=(libopencv-dev)
 command -v clang >/dev/null 2>&1 || missing+=(clang)
 ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || missing+=(libclang-dev)
 command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
+command -v systemd-analyze >/dev/null 2>&1 || missing+=(systemd)
 
 if [ ${#missing[@]} -eq 0 ]; then
     exit 0

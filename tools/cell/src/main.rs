@@ -4,6 +4,7 @@
 mod bench_control;
 mod bench_ipc;
 mod check;
+mod install;
 mod launcher;
 mod probe;
 mod rearm;
@@ -28,6 +29,8 @@ enum Command {
     Run(launcher::RunArgs),
     /// Clear the controller's fault latch (only honoured while every input is healthy).
     Rearm(rearm::RearmArgs),
+    /// Lay the cell out under a root folder (binaries, systemd units, config) for packaging.
+    Install(install::InstallArgs),
     /// Validate config files and print the stream table.
     Check(check::CheckArgs),
     /// Measure the cell's building blocks.
@@ -58,6 +61,7 @@ fn main() {
         Command::Run(args) => launcher::run(args),
         Command::Check(args) => check::run(args),
         Command::Rearm(args) => rearm::run(args),
+        Command::Install(args) => install::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),
         Command::Probe(cmd) => probe::run(cmd),
