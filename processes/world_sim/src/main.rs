@@ -1,1 +1,121 @@
-fn main() {}
+//! cell-world-sim: the simulated robot, operator and flank of one scenario, at 1 kHz.
+
+use anyhow::Context;
+use cell_runtime::{
+    cli::CellArgs, clock::monotonic_ns, config, node::CellNode, notify, rt, signals::Shutdown,
+};
+use cell_world_sim::{robot::JointCommand, WorldEvents, WorldSim};
+use clap::Parser;
+use shared_types::{scenario::Scenario, streams};
+use tracing::{info, warn};
+
+/// Simulates the arm behind FRI (limits, watchdog), the operator and the flank of a scenario;
+/// publishes robot/state at 1 kHz and world/truth at 100 Hz.
+#[derive(Debug, Parser)]
+#[command(
+    name = "cell-world-sim",
+    version,
+    after_help = "Example:\n  cell-world-sim --scenario deploy/scenarios/three_screws.toml --config deploy/config/cell.toml"
+)]
+struct Args {
+    /// The scenario to simulate (deploy/scenarios/*.toml).
+    #[arg(long, value_name = "FILE")]
+    scenario: std::path::PathBuf,
+    #[command(flatten)]
+    cell: CellArgs,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("cell-world-sim: error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let (cell, ipc) = args.cell.load()?;
+    let scenario: Scenario = config::load(&args.scenario)?;
+    let watchdog_ns = cell
+        .staleness_budget_ns(streams::ROBOT_COMMAND.spec)
+        .context("robot/command has no staleness budget; the watchdog needs one")?;
+    let mut world = WorldSim::new(&scenario, &cell, watchdog_ns)
+        .with_context(|| format!("{}", args.scenario.display()))?;
+    let node = CellNode::create("world_sim", &ipc).context("creating the world_sim node")?;
+    let mut state = node
+        .publisher(&streams::ROBOT_STATE)
+        .context("opening robot/state")?;
+    let mut truth = node
+        .publisher(&streams::WORLD_TRUTH)
+        .context("opening world/truth")?;
+    let mut commands = node
+        .latest(&streams::ROBOT_COMMAND, Some(watchdog_ns))
+        .context("opening robot/command")?;
+    let shutdown = Shutdown::install().context("installing signal handlers")?;
+    let setup = rt::setup_rt_thread(cell.controller.rt_priority, 256 * 1024);
+    for refused in [setup.memory, setup.fifo, setup.timer_slack]
+        .into_iter()
+        .filter_map(Result::err)
+    {
+        warn!("real-time set-up: {refused}; running without it");
+    }
+    let truth_every =
+        (streams::ROBOT_STATE.spec.rate_hz / streams::WORLD_TRUTH.spec.rate_hz).round() as u64;
+    info!(scenario = %scenario.scenario.name, watchdog_ms = watchdog_ns as f64 / 1e6, "world_sim running");
+    notify::ready();
+    let mut timer = rt::PeriodicTimer::start(streams::ROBOT_STATE.spec.period_ns());
+    let mut tick = 0u64;
+    while shutdown.requested().is_none() {
+        let wake = timer.wait();
+        let now = monotonic_ns();
+        commands.poll(now);
+        let command = commands.sample().map(JointCommand::from);
+        let events = world.advance(now, command.as_ref(), wake.missed_periods + 1);
+        log_events(&events, &world);
+        state
+            .publish(now, |s| world.fill_state(s))
+            .context("publishing robot/state")?;
+        if tick.is_multiple_of(truth_every) {
+            truth
+                .publish(now, |t| world.fill_truth(t))
+                .context("publishing world/truth")?;
+        }
+        tick += 1;
+    }
+    notify::stopping();
+    info!(
+        touches = world.touches(),
+        collisions = world.collisions(),
+        fault_events = world.robot().fault_events(),
+        "world_sim stopped"
+    );
+    Ok(())
+}
+
+/// Logs what happened; events are rare, so the loop formats nothing on a normal tick.
+fn log_events(e: &WorldEvents, world: &WorldSim) {
+    if let Some(v) = e.robot.violation {
+        warn!(joint = v.joint, kind = ?v.kind, value = v.value, limit = v.limit, "command breaks a limit; clamped");
+    }
+    if e.robot.link_lost {
+        warn!("no fresh robot/command within the watchdog budget: braking to standstill");
+    }
+    if e.robot.stopped {
+        info!("standstill reached on the robot side");
+    }
+    if e.robot.resumed {
+        info!("following robot/command");
+    }
+    if let Some(hole) = e.inserted {
+        info!(hole, t_s = world.elapsed_s(), "screw inserted");
+    }
+    if let Some(c) = e.contact {
+        let (with, offset_mm) = (c.with, c.axis_offset_m * 1e3);
+        info!(kind = ?c.kind, with = ?with, axis_offset_mm = offset_mm, depth_mm = c.depth_m * 1e3, "contact");
+    }
+}
