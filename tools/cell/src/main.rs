@@ -3,6 +3,7 @@
 
 mod bench_control;
 mod bench_ipc;
+mod calibrate;
 mod check;
 mod install;
 mod launcher;
@@ -27,6 +28,8 @@ struct Cli {
 enum Command {
     /// Start the cell's processes and supervise them until SIGINT/SIGTERM or --duration.
     Run(launcher::RunArgs),
+    /// Teach E,sa_T_E* (eq. 26): run SA onto a screw, jog onto it, write the config.
+    Calibrate(calibrate::CalibrateArgs),
     /// Clear the controller's fault latch (only honoured while every input is healthy).
     Rearm(rearm::RearmArgs),
     /// Lay the cell out under a root folder (binaries, systemd units, config) for packaging.
@@ -61,6 +64,7 @@ fn main() {
         Command::Run(args) => launcher::run(args),
         Command::Check(args) => check::run(args),
         Command::Rearm(args) => rearm::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Install(args) => install::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),

@@ -6,17 +6,19 @@
 //! or at `--duration`, children are stopped in reverse start order: SIGTERM, then SIGKILL
 //! after the stop timeout, and every one is reaped.
 
-mod observe;
+pub mod observe;
 mod policy;
-mod summary;
+pub mod summary;
 
 use anyhow::{bail, Context, Result};
 use cell_runtime::cli::CellArgs;
 use cell_runtime::clock::monotonic_ns;
-use cell_runtime::node::CellNode;
+use cell_runtime::node::{CellNode, IpcSettings};
+use cell_runtime::ports::Publisher;
 use cell_runtime::signals::Shutdown;
 use observe::Observer;
-use shared_types::samples::HaltReason;
+use shared_types::config::CellConfig;
+use shared_types::samples::{HaltReason, RearmRequest};
 use shared_types::scenario::Scenario;
 use shared_types::streams;
 use policy::{on_exit, ExitAction, StartHistory};
@@ -74,57 +76,121 @@ struct Launcher {
     failed: bool,
 }
 
+/// A running cell: the supervised processes plus the streams `cell run` watches.
+pub struct Session {
+    launcher: Launcher,
+    /// The session's own node (observer, re-arm, and whatever a caller opens).
+    pub node: CellNode,
+    /// What the cell did so far.
+    pub observer: Observer,
+    arm: Option<Publisher<RearmRequest>>,
+    last_arm_ns: u64,
+}
+
+impl Session {
+    /// Starts every process of `config` (the file at `config_path`), handing `scenario` to
+    /// those that take one, and arms the controller once at start-up when `arm` is set.
+    pub fn start(config_path: &Path, config: &CellConfig, ipc: &IpcSettings, scenario: &Path, arm: bool) -> Result<Session> {
+        let config_path = std::fs::canonicalize(config_path)?;
+        let scenario_path = std::fs::canonicalize(scenario).unwrap_or(scenario.to_path_buf());
+        let processes = resolve_binaries(&config.launcher.processes, &binary_dir()?)?;
+        let t0_ns = monotonic_ns();
+        let mut launcher = Launcher {
+            config: config.launcher.clone(),
+            child_args: CellArgs::to_child_args(&config_path, ipc),
+            scenario_args: vec!["--scenario".into(), scenario_path.display().to_string()],
+            processes,
+            t0_ns,
+            failed: false,
+        };
+        launcher.say(&format!("cell {:?}: iceoryx2 root {} prefix {}", config.cell.name, ipc.root_path, ipc.prefix));
+        let node = CellNode::create(&format!("cell-run-{}", std::process::id()), ipc)?;
+        let observer = Observer::new(&node, t0_ns).context("observing the cell")?;
+        let arm = arm.then(|| node.publisher(&streams::OPERATOR_REARM)).transpose()?;
+        for i in 0..launcher.processes.len() {
+            launcher.start(i)?;
+        }
+        Ok(Session { launcher, node, observer, arm, last_arm_ns: 0 })
+    }
+
+    /// When the session started [ns].
+    pub fn t0_ns(&self) -> u64 {
+        self.launcher.t0_ns
+    }
+
+    /// Prints a launcher line.
+    pub fn say(&self, line: &str) {
+        self.launcher.say(line);
+    }
+
+    /// One supervision step: observe, arm at start-up, reap and restart. Returns why the run
+    /// must end when a process's exit ends it.
+    pub fn step(&mut self) -> Result<Option<String>> {
+        let now = monotonic_ns();
+        let launcher = &self.launcher;
+        self.observer.poll(now, &mut |line| launcher.say(&line));
+        self.arm_at_start_up(now)?;
+        let reason = self.launcher.supervise()?;
+        if reason.is_some() {
+            self.launcher.failed = true;
+        }
+        Ok(reason)
+    }
+
+    /// The operator's start: re-arm requests until the controller leaves `AwaitingRearm`
+    /// once. Never again after that: a later latch needs `cell rearm`.
+    fn arm_at_start_up(&mut self, now: u64) -> Result<()> {
+        let Some(publisher) = self.arm.as_mut() else { return Ok(()) };
+        match self.observer.last_status.map(|s| (s.halt_latched, s.halt_reason)) {
+            Some((0, _)) => self.arm = None,
+            Some((1, r)) if r == HaltReason::AwaitingRearm as u32 && now >= self.last_arm_ns + ARM_RETRY_NS => {
+                self.last_arm_ns = now;
+                publisher.publish(now, |r| {
+                    r.requester_pid = std::process::id();
+                    r.reserved = 0;
+                })?;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Stops every process (reverse order) and takes the last samples.
+    pub fn stop(&mut self, reason: &str) {
+        self.say(&format!("stopping the cell: {reason}"));
+        self.launcher.stop_all();
+        let launcher = &self.launcher;
+        self.observer.poll(monotonic_ns(), &mut |line| launcher.say(&line));
+    }
+
+    /// Whether a process gave up or ended the run.
+    pub fn failed(&self) -> bool {
+        self.launcher.failed
+    }
+}
+
 /// Runs the cell until a signal, the duration, the end of the experiment, or a process whose
 /// exit ends the run. Exit code 0 only if every scripted screw was touched without collision.
 pub fn run(args: RunArgs) -> Result<i32> {
     let shutdown = Shutdown::install()?;
     let (config, ipc) = args.cell.load()?;
-    let config_path = std::fs::canonicalize(&args.cell.config)?;
     let sim = config.launcher.processes.iter().any(|p| p.takes_scenario);
     let scenario: Option<Scenario> = match sim {
         true => Some(cell_runtime::config::load(&args.scenario)?),
         false => None,
     };
-    let scenario_path = std::fs::canonicalize(&args.scenario).unwrap_or(args.scenario.clone());
-    let processes = resolve_binaries(&config.launcher.processes, &binary_dir()?)?;
-    let t0_ns = monotonic_ns();
-    let mut launcher = Launcher {
-        config: config.launcher.clone(),
-        child_args: CellArgs::to_child_args(&config_path, &ipc),
-        scenario_args: vec!["--scenario".into(), scenario_path.display().to_string()],
-        processes,
-        t0_ns,
-        failed: false,
-    };
-    launcher.say(&format!("cell {:?}: iceoryx2 root {} prefix {}", config.cell.name, ipc.root_path, ipc.prefix));
-    let node = CellNode::create("cell-run", &ipc)?;
-    let mut observer = Observer::new(&node, t0_ns).context("observing the cell")?;
-    let mut arm = (!args.no_arm).then(|| node.publisher(&streams::OPERATOR_REARM)).transpose()?;
-    let mut last_arm_ns = 0;
-    for i in 0..launcher.processes.len() {
-        launcher.start(i)?;
-    }
+    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, !args.no_arm)?;
+    let t0_ns = session.t0_ns();
     let screws = scenario.as_ref().map_or(0, |s| s.operator.insertions.len());
     let timeout_s = args.duration.or(scenario.as_ref().map(|s| s.scenario.timeout_s));
     let end_ns = timeout_s.map(|s| t0_ns + (s * 1e9) as u64);
     let mut done_at: Option<u64> = None;
     let reason = loop {
-        let now = monotonic_ns();
-        observer.poll(now, &mut |line| launcher.say(&line));
-        if let Some(publisher) = arm.as_mut() {
-            match observer.last_status.map(|s| (s.halt_latched, s.halt_reason)) {
-                Some((0, _)) => arm = None,
-                Some((1, r)) if r == HaltReason::AwaitingRearm as u32 && now >= last_arm_ns + ARM_RETRY_NS => {
-                    last_arm_ns = now;
-                    publisher.publish(now, |r| {
-                        r.requester_pid = std::process::id();
-                        r.reserved = 0;
-                    })?;
-                }
-                _ => {}
-            }
+        if let Some(reason) = session.step()? {
+            break reason;
         }
-        if sim && screws > 0 && observer.touches.len() >= screws {
+        let now = monotonic_ns();
+        if screws > 0 && session.observer.touches.len() >= screws {
             let settled = *done_at.get_or_insert(now) + SETTLE_NS;
             if now >= settled {
                 break "every scripted screw was touched".to_string();
@@ -136,28 +202,24 @@ pub fn run(args: RunArgs) -> Result<i32> {
         if end_ns.is_some_and(|end| now >= end) {
             break "time is up".to_string();
         }
-        if let Some(reason) = launcher.supervise()? {
-            launcher.failed = true;
-            break reason;
-        }
         std::thread::sleep(POLL);
     };
-    launcher.say(&format!("stopping the cell: {reason}"));
-    launcher.stop_all();
-    observer.poll(monotonic_ns(), &mut |line| launcher.say(&line));
-    let Some(scenario) = scenario else { return Ok(if launcher.failed { 1 } else { 0 }) };
+    session.stop(&reason);
+    let Some(scenario) = scenario else { return Ok(if session.failed() { 1 } else { 0 }) };
     let out = args.out.unwrap_or_else(|| PathBuf::from("out").join(&scenario.scenario.name));
-    let summary = summary::Summary::new(&scenario.scenario.name, screws, &observer, (monotonic_ns() - t0_ns) as f64 / 1e9);
+    let duration_s = (monotonic_ns() - t0_ns) as f64 / 1e9;
+    let summary = summary::Summary::new(&scenario.scenario.name, screws, &session.observer, duration_s);
     summary.write(&out)?;
-    launcher.say(&format!(
-        "{} of {} screws touched, {} collisions, {} fault halts; summary in {}",
+    session.say(&format!(
+        "{} of {} screws touched, {} collisions, {} fault halts, offsets {:?} mm; summary in {}",
         summary.screws_touched,
         summary.screws_total,
         summary.collisions,
         summary.fault_halts.len(),
+        summary.final_offsets_mm,
         out.join("summary.json").display()
     ));
-    Ok(if summary.success() && !launcher.failed { 0 } else { 1 })
+    Ok(if summary.success() && !session.failed() { 0 } else { 1 })
 }
 
 fn binary_dir() -> Result<PathBuf> {

@@ -1,0 +1,108 @@
+//! `cell calibrate`: measures E,sa_T_E* (eq. 26), the constant relative pose from where SA
+//! ends to the pose that puts the tool on the screw, the way an operator teaches it on a real
+//! cell: run SA onto one screw, then jog the tool onto the screw and record the difference.
+//!
+//! In simulation world/truth stands in for the operator's eyes (the screw's true position);
+//! the controller itself never reads truth. On a real cell: run SA, jog the arm in T1 until
+//! the bit seats on the screw, and put the flange translation between the two poses, in the
+//! SA-end flange frame, into `[tightening] approach` (README, "Touch calibration").
+
+use crate::launcher::Session;
+use anyhow::{bail, Context, Result};
+use cell_runtime::cli::CellArgs;
+use cell_runtime::clock::monotonic_ns;
+use nalgebra::{Point3, Vector3};
+use shared_types::config::CellConfig;
+use shared_types::robot::{link_frames, JointVector};
+use shared_types::samples::Mode;
+use shared_types::scenario::Scenario;
+use shared_types::streams;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// How far past the screw tip the taught pose presses the bit [m]: a seated bit, well inside
+/// the sprung holder's travel.
+const PRESS_M: f64 = 0.001;
+
+/// Arguments of `cell calibrate`.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "Example:\n  cell calibrate --scenario deploy/scenarios/calibration_error.toml --out calibrated.toml\n  cell run --scenario deploy/scenarios/calibration_error.toml --config calibrated.toml")]
+pub struct CalibrateArgs {
+    #[command(flatten)]
+    cell: CellArgs,
+    /// The simulated cell to teach in.
+    #[arg(long, default_value = "deploy/scenarios/three_screws.toml")]
+    scenario: PathBuf,
+    /// Where to write the config with the measured `[tightening] approach`.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Runs SA onto the first screw, teaches the touch, writes the config.
+pub fn run(args: CalibrateArgs) -> Result<i32> {
+    let (config, ipc) = args.cell.load()?;
+    let scenario: Scenario = cell_runtime::config::load(&args.scenario)?;
+    // While teaching, CT must not move towards the screw: approach zero holds the SA-end pose.
+    let mut teaching = config.clone();
+    teaching.tightening.approach = [0.0; 3];
+    let dir = tempfile::tempdir()?;
+    let teaching_path = dir.path().join("teaching.toml");
+    std::fs::write(&teaching_path, toml::to_string(&teaching)?)?;
+    let mut session = Session::start(&teaching_path, &teaching, &ipc, &args.scenario, true)?;
+    let mut state = session.node.latest(&streams::ROBOT_STATE, None)?;
+    let mut truth = session.node.latest(&streams::WORLD_TRUTH, None)?;
+    let deadline = session.t0_ns() + (scenario.scenario.timeout_s * 1e9) as u64;
+    let end = loop {
+        if let Some(reason) = session.step()? {
+            break Err(reason);
+        }
+        let now = monotonic_ns();
+        state.poll(now);
+        truth.poll(now);
+        let in_ct = session.observer.last_status.filter(|s| s.mode == Mode::CollaborativeTightening as u32);
+        if let (Some(status), Some(s)) = (in_ct, state.sample()) {
+            break Ok((status.target_hole, s.q));
+        }
+        if now > deadline {
+            break Err("SA never ended before the scenario's timeout".to_string());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    session.stop("taught");
+    let (hole, q_sa) = match end {
+        Ok(v) => v,
+        Err(reason) => bail!("calibration failed: {reason}"),
+    };
+    let truth = truth.sample().context("no world/truth: calibrate needs the simulated cell")?;
+    let row = truth.holes[..truth.hole_count as usize].iter().find(|h| h.id as i32 == hole);
+    let hole_position = Vector3::from(row.context("the target hole is not in world/truth")?.position);
+    let approach = taught_approach(&config, &scenario, &q_sa, &hole_position);
+    let mut calibrated = config;
+    calibrated.tightening.approach = approach.into();
+    let text = format!(
+        "# Written by `cell calibrate --scenario {}`: [tightening] approach = E,sa_T_E* (eq. 26),\n# taught on hole {hole}.\n{}",
+        args.scenario.display(),
+        toml::to_string(&calibrated)?
+    );
+    std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "E,sa_T_E* = ({:.4}, {:.4}, {:.4}) m, taught on hole {hole}; written to {}",
+        approach.x,
+        approach.y,
+        approach.z,
+        args.out.display()
+    );
+    Ok(0)
+}
+
+/// The flange translation, in the SA-end flange frame, that seats the tool tip `PRESS_M` past
+/// the true screw tip with the SA-end orientation kept (CT translates only, eq. 26).
+fn taught_approach(config: &CellConfig, scenario: &Scenario, q_sa: &[f64; 7], hole: &Vector3<f64>) -> Vector3<f64> {
+    let b_t_e = link_frames(&JointVector::from(*q_sa)).flange();
+    let towards_robot = Vector3::from(scenario.flank.normal_towards_robot());
+    let tip = hole + towards_robot * scenario.flank.screw_protrusion_m;
+    let seated_tip = tip - towards_robot * PRESS_M;
+    let e_p_tool = Vector3::from(config.calibration.tool_in_flange.translation);
+    let flange_target = seated_tip - b_t_e.rotation * e_p_tool;
+    b_t_e.rotation.inverse() * (Point3::from(flange_target) - Point3::from(b_t_e.translation.vector))
+}
