@@ -21,13 +21,10 @@ build-release: deps
 test: build
 	$(CARGO) test --workspace
 
-# Until the cell's own processes land, the demo runs what exists: the config check, the IPC
-# benchmark and a supervised cell of IPC probes (see README, "Status").
+# The paper's experiment: three screws touched one after another (deploy/scenarios).
 demo: build-release
-	$(RELEASE)/cell check deploy/config/cell.toml
-	$(RELEASE)/cell bench ipc
-	$(RELEASE)/cell run --config tests/fixtures/probe_cell.toml --duration 5 \
-		--iox-root /tmp/robotcell-demo/ --iox-prefix demo_
+	$(RELEASE)/cell check deploy/config/cell.toml deploy/scenarios/*.toml
+	$(RELEASE)/cell run --scenario deploy/scenarios/three_screws.toml --out out/three_screws
 
 bench: build-release
 	$(RELEASE)/cell bench ipc --json
