@@ -1,1 +1,141 @@
-fn main() {}
+//! cell-camera: publishes camera/image, stamped with the capture instant and the q at capture.
+use anyhow::{bail, Context};
+use cell_camera::cli::{Args, Source};
+use cell_camera::gate::{q_at_capture, FrameCounters, RateLimit, SkipReason};
+use cell_camera::{CaptureInput, CaptureScene, FrameSource, OpenCvCapture, RenderSetup, SimSource};
+use cell_runtime::{
+    clock::monotonic_ns, node::CellNode, notify, rt::PeriodicTimer, signals::Shutdown,
+};
+use clap::Parser;
+use shared_types::samples::{encoding, IMAGE_HEIGHT, IMAGE_WIDTH};
+use shared_types::{scenario::Scenario, streams};
+use std::process::ExitCode;
+
+fn open_source(
+    args: &Args,
+    config: &shared_types::config::CellConfig,
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    Ok(match args.source {
+        Source::Sim => {
+            let path = args
+                .scenario
+                .as_ref()
+                .context("--source sim needs --scenario")?;
+            let scenario: Scenario = cell_runtime::config::load(path)?;
+            let setup = RenderSetup::from_scenario(&scenario, &config.calibration.tool_in_flange);
+            Box::new(SimSource::new(setup).with_context(|| format!("{}", path.display()))?)
+        }
+        Source::Opencv => {
+            let input = match (args.device, &args.file) {
+                (Some(i), _) => CaptureInput::Device(i),
+                (None, Some(f)) => CaptureInput::File(f.clone()),
+                (None, None) => bail!("--source opencv needs --device N or --file PATH"),
+            };
+            Box::new(OpenCvCapture::open(input, args.resize)?)
+        }
+    })
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("cell-camera: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    if !(args.rate.is_finite() && (1.0..=1000.0).contains(&args.rate)) {
+        bail!("--rate {} is outside [1, 1000] Hz", args.rate);
+    }
+    let (config, ipc) = args.cell.load()?;
+    let mut source = open_source(&args, &config)?;
+    let node = CellNode::create("camera", &ipc)?;
+    let budget = config.staleness_budget_ns(streams::ROBOT_STATE.spec);
+    let mut state = node
+        .latest(&streams::ROBOT_STATE, budget)
+        .context("opening robot/state")?;
+    let mut truth = match source.needs_truth() {
+        true => Some(
+            node.latest(&streams::WORLD_TRUTH, None)
+                .context("opening world/truth")?,
+        ),
+        false => None,
+    };
+    let mut images = node
+        .publisher(&streams::CAMERA_IMAGE)
+        .context("opening camera/image")?;
+    let shutdown = Shutdown::install()?;
+    let period = match args.source {
+        Source::Sim => streams::CAMERA_IMAGE.spec.period_ns(),
+        Source::Opencv => (1e9 / args.rate).round() as u64,
+    };
+    let mut timer = source
+        .paced_by_caller()
+        .then(|| PeriodicTimer::start(period));
+    let (mut counters, mut warn) = (FrameCounters::default(), RateLimit::new(1_000_000_000));
+    notify::ready();
+    println!(
+        "{}",
+        serde_json::json!({"event": "ready", "source": format!("{:?}", args.source)})
+    );
+    while shutdown.requested().is_none() {
+        if let Some(timer) = timer.as_mut() {
+            timer.wait();
+        }
+        let Some(capture_ns) = source.grab(&monotonic_ns)? else {
+            break;
+        };
+        let now = monotonic_ns();
+        let freshness = state.poll(now);
+        let truth_sample = truth.as_mut().and_then(|t| {
+            t.poll(now);
+            t.sample()
+        });
+        let prepared = q_at_capture(freshness, state.sample().map(|s| &s.q)).and_then(|q| {
+            let scene = CaptureScene {
+                time_ns: capture_ns,
+                q: &q,
+                truth: truth_sample,
+            };
+            source.prepare(&scene).map(|()| q).map_err(|e| {
+                tracing::debug!("frame not prepared: {e}");
+                SkipReason::SourceNotReady
+            })
+        });
+        let q = match prepared {
+            Ok(q) => q,
+            Err(reason) => {
+                counters.skip(reason);
+                if let Some(held) = warn.allow(now) {
+                    tracing::warn!("frame skipped: {} ({held} more held back)", reason.name());
+                }
+                continue;
+            }
+        };
+        let sent = images.publish(capture_ns, |image| {
+            image.q_at_capture = q;
+            (image.width, image.height, image.stride) =
+                (IMAGE_WIDTH as u32, IMAGE_HEIGHT as u32, IMAGE_WIDTH as u32);
+            image.encoding = encoding::MONO8;
+            source.write(&mut image.pixels);
+        });
+        match sent {
+            Ok(_) => counters.published += 1,
+            Err(e) => tracing::warn!("camera/image not sent: {e}"),
+        }
+    }
+    notify::stopping();
+    let c = counters;
+    println!(
+        "{}",
+        serde_json::json!({"event": "summary", "published": c.published, "no_robot_state": c.no_robot_state,
+        "robot_state_stale": c.robot_state_stale, "source_not_ready": c.source_not_ready})
+    );
+    Ok(())
+}

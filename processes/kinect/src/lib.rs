@@ -1,1 +1,77 @@
-//! cell-kinect: kinect/skeleton from the sim source or a UDP skeleton bridge
+//! cell-kinect: kinect/skeleton at 30 Hz from the sim source or a UDP skeleton bridge
+//! (DESIGN sections 1 and 5; paper section IV-A).
+//!
+//! - [`body`]: a plausible 15-joint operator around a hand point;
+//! - [`sim`]: [`SkeletonSim`], the sim Kinect (noise, latency, dropouts, wrong tracks);
+//! - [`udp`]: strict parsing of the bridge's JSON datagrams.
+//!
+//! ```
+//! use cell_kinect::sim::{HandTruth, KinectSimSetup, SimFrame, SkeletonSim};
+//! use shared_types::config::PoseConfig;
+//! use shared_types::samples::{KinectSkeleton, SkeletonJoint};
+//!
+//! let setup = KinectSimSetup {
+//!     seed: 1, sigma_m: 0.015, latency_ns: 0, dropout: 0.0, wrong_track: 0.0,
+//!     kinect_in_base: PoseConfig { translation: [0.0, -2.0, 1.2],
+//!         rotation: [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]] },
+//! };
+//! let mut sim = SkeletonSim::new(setup)?;
+//! sim.push_truth(HandTruth { time_ns: 0, hand: [0.0, -0.65, 0.5], present: true });
+//! let mut out: KinectSkeleton = bytemuck::Zeroable::zeroed();
+//! assert_eq!(sim.step(33_000_000, &mut out), SimFrame::Publish);
+//! assert!((out.joints[SkeletonJoint::RightHand as usize][2] - 1.35).abs() < 0.1); // depth in K
+//! # Ok::<(), shared_types::config::ConfigError>(())
+//! ```
+#![warn(missing_docs)]
+
+pub mod body;
+pub mod cli;
+pub mod sim;
+pub mod udp;
+
+pub use sim::{KinectSimSetup, SkeletonSim};
+
+use shared_types::config::PoseConfig;
+use shared_types::robot::Pose;
+
+/// Converts a calibration entry to a pose `a_T_b`.
+pub fn pose_from_config(p: &PoseConfig) -> Pose {
+    let r = nalgebra::Matrix3::from_fn(|i, j| p.rotation[i][j]);
+    Pose::from_parts(
+        nalgebra::Translation3::from(p.translation),
+        nalgebra::Rotation3::from_matrix_unchecked(r),
+    )
+}
+
+/// Lets one warning through per `interval_ns`, counting the ones held back.
+#[derive(Debug, Clone, Copy)]
+pub struct RateLimit {
+    interval_ns: u64,
+    last_ns: Option<u64>,
+    held: u64,
+}
+
+impl RateLimit {
+    /// One message per `interval_ns`.
+    pub fn new(interval_ns: u64) -> RateLimit {
+        RateLimit {
+            interval_ns,
+            last_ns: None,
+            held: 0,
+        }
+    }
+
+    /// `Some(held back since the last one)` when a message may be logged at `now_ns`.
+    pub fn allow(&mut self, now_ns: u64) -> Option<u64> {
+        match self.last_ns {
+            Some(last) if now_ns < last + self.interval_ns => {
+                self.held += 1;
+                None
+            }
+            _ => {
+                self.last_ns = Some(now_ns);
+                Some(core::mem::take(&mut self.held))
+            }
+        }
+    }
+}
