@@ -9,6 +9,7 @@ mod install;
 mod launcher;
 mod probe;
 mod rearm;
+mod render;
 
 use clap::{Parser, Subcommand};
 
@@ -34,6 +35,8 @@ enum Command {
     Rearm(rearm::RearmArgs),
     /// Lay the cell out under a root folder (binaries, systemd units, config) for packaging.
     Install(install::InstallArgs),
+    /// Render one simulated camera frame to PNG.
+    Render(render::RenderArgs),
     /// Validate config files and print the stream table.
     Check(check::CheckArgs),
     /// Measure the cell's building blocks.
@@ -50,6 +53,8 @@ enum BenchCommand {
     Ipc(bench_ipc::BenchIpcArgs),
     /// The control path: FK + Jacobian, HA and SA steps, the OTG update (medians).
     Control(bench_control::BenchControlArgs),
+    /// The simulated camera's renderer (ms per 1024x768 frame).
+    Render(render::BenchRenderArgs),
 }
 
 fn main() {
@@ -68,6 +73,8 @@ fn main() {
         Command::Install(args) => install::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),
+        Command::Bench(BenchCommand::Render(args)) => render::bench(args),
+        Command::Render(args) => render::run(args),
         Command::Probe(cmd) => probe::run(cmd),
     };
     match result {
