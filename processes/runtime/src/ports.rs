@@ -196,6 +196,17 @@ impl CellNode {
     }
 }
 
+/// How [`Publisher::send`] treats a filled sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SendMode {
+    /// Stamp the header, validate, send.
+    Checked,
+    /// Stamp the header, send without validating.
+    Unchecked,
+    /// Send exactly as filled.
+    AsIs,
+}
+
 /// The publisher of one stream; it numbers and stamps every sample.
 #[derive(Debug)]
 pub struct Publisher<T: Payload> {
@@ -224,7 +235,7 @@ impl<T: Payload> Publisher<T> {
         source_time_ns: u64,
         fill: impl FnOnce(&mut T),
     ) -> Result<u64, PublishError> {
-        self.send(source_time_ns, fill, true)
+        self.send(source_time_ns, fill, SendMode::Checked)
     }
 
     /// As [`Publisher::publish`], but sends even an invalid sample. For fault injection only
@@ -234,15 +245,16 @@ impl<T: Payload> Publisher<T> {
         source_time_ns: u64,
         fill: impl FnOnce(&mut T),
     ) -> Result<u64, PublishError> {
-        self.send(source_time_ns, fill, false)
+        self.send(source_time_ns, fill, SendMode::Unchecked)
     }
 
-    fn send(
-        &mut self,
-        source_time_ns: u64,
-        fill: impl FnOnce(&mut T),
-        validate: bool,
-    ) -> Result<u64, PublishError> {
+    /// Sends exactly what `fill` writes, header included: no stamping, no validation. For
+    /// fault injection only (`cell chaos` replays a frozen header with it).
+    pub fn publish_as_is(&mut self, fill: impl FnOnce(&mut T)) -> Result<u64, PublishError> {
+        self.send(0, fill, SendMode::AsIs)
+    }
+
+    fn send(&mut self, source_time_ns: u64, fill: impl FnOnce(&mut T), how: SendMode) -> Result<u64, PublishError> {
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -254,13 +266,15 @@ impl<T: Payload> Publisher<T> {
         let payload: &mut T = unsafe { &mut *sample.payload_mut().as_mut_ptr() };
         fill(payload);
         let sequence = self.sequence;
-        let publish_time_ns = monotonic_ns();
-        *payload.header_mut() = shared_types::samples::SampleHeader {
-            sequence,
-            source_time_ns: source_time_ns.min(publish_time_ns),
-            publish_time_ns,
-        };
-        if validate {
+        if how != SendMode::AsIs {
+            let publish_time_ns = monotonic_ns();
+            *payload.header_mut() = shared_types::samples::SampleHeader {
+                sequence,
+                source_time_ns: source_time_ns.min(publish_time_ns),
+                publish_time_ns,
+            };
+        }
+        if how == SendMode::Checked {
             payload.validate().map_err(PublishError::Invalid)?;
         }
         // SAFETY: see above; the payload is a fully written `T`.
