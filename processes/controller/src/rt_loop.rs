@@ -109,9 +109,11 @@ fn input<T: Payload>(reader: &mut Latest<T>, now_ns: u64) -> Input<&T> {
     }
 }
 
+/// Samples a critical input rejected, plus changes of its publisher: a stream of the cell has
+/// one publisher, so a second one (or a restarted one) is a fault too.
 fn rejected<T: Payload>(reader: &Latest<T>) -> u64 {
     let c = reader.counters();
-    c.invalid + c.out_of_order
+    c.invalid + c.out_of_order + c.publisher_changes
 }
 
 /// Runs one tick at `now_ns`, writing its outputs into `out` (untouched on `NoState`).

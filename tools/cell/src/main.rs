@@ -4,6 +4,8 @@
 mod bench_control;
 mod bench_ipc;
 mod calibrate;
+mod chaos;
+mod chaos_plot;
 mod check;
 mod install;
 mod launcher;
@@ -31,6 +33,8 @@ enum Command {
     Run(launcher::RunArgs),
     /// Teach E,sa_T_E* (eq. 26): run SA onto a screw, jog onto it, write the config.
     Calibrate(calibrate::CalibrateArgs),
+    /// Inject faults into the running simulated cell and record how it halts (evidence).
+    Chaos(chaos::ChaosArgs),
     /// Clear the controller's fault latch (only honoured while every input is healthy).
     Rearm(rearm::RearmArgs),
     /// Lay the cell out under a root folder (binaries, systemd units, config) for packaging.
@@ -70,6 +74,7 @@ fn main() {
         Command::Check(args) => check::run(args),
         Command::Rearm(args) => rearm::run(args),
         Command::Calibrate(args) => calibrate::run(args),
+        Command::Chaos(args) => chaos::run(args),
         Command::Install(args) => install::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),

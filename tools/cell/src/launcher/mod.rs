@@ -163,6 +163,12 @@ impl Session {
         self.observer.poll(monotonic_ns(), &mut |line| launcher.say(&line));
     }
 
+    /// The pid of a running process of the cell, by its `[[launcher.process]]` name.
+    pub fn pid_of(&self, name: &str) -> Option<i32> {
+        let p = self.launcher.processes.iter().find(|p| p.spec.name == name)?;
+        p.child.as_ref().map(|c| c.id() as i32)
+    }
+
     /// Whether a process gave up or ended the run.
     pub fn failed(&self) -> bool {
         self.launcher.failed
