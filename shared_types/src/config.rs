@@ -413,6 +413,9 @@ pub enum ProcessRole {
     Controller,
     /// The robot stand-in or driver: its exit ends the run.
     Robot,
+    /// A tool such as the recorder: never restarted (it would overwrite its file), and its
+    /// exit does not end the run.
+    Tool,
 }
 
 /// `[[launcher.process]]`: one process `cell run` starts.
@@ -503,6 +506,8 @@ pub struct VisionConfig {
     pub hole_diameter_m: f64,
     /// Diameter of a screw (head and shaft) [m] (4 mm in the paper).
     pub screw_diameter_m: f64,
+    /// How far an inserted screw's tip stands out of the flank towards the robot [m].
+    pub screw_protrusion_m: f64,
     /// Diameter of the tool body, flange to tip [m] (14 mm in the paper); it occludes holes.
     pub tool_diameter_m: f64,
     /// A hole patch whose normalised cross-correlation with the previous image falls below
@@ -522,6 +527,7 @@ impl CheckConfig for VisionConfig {
             0.0005,
             self.hole_diameter_m,
         )?;
+        check_number(&join(key, "screw_protrusion_m"), self.screw_protrusion_m, 0.0, 0.2)?;
         check_number(&join(key, "tool_diameter_m"), self.tool_diameter_m, 0.001, 0.2)?;
         check_number(&join(key, "ncc_threshold"), self.ncc_threshold, -0.99, 0.99)?;
         check_number(&join(key, "size_tolerance"), self.size_tolerance, 0.01, 0.9)

@@ -51,8 +51,9 @@ pub struct StreamSpec {
     pub wakes_readers: bool,
 }
 
-/// Subscriber slots kept free on every stream for tools (the tap, `cell top`, a test probe).
-pub const TOOL_SUBSCRIBERS: usize = 2;
+/// Subscriber slots kept free on every stream for tools: the tap, `cell run`'s observer, and
+/// two more for `cell chaos`, `cell rearm` or a test probe.
+pub const TOOL_SUBSCRIBERS: usize = 4;
 
 impl StreamSpec {
     /// Most subscribers the service admits: the readers plus [`TOOL_SUBSCRIBERS`].
@@ -131,7 +132,7 @@ const CAMERA_IMAGE_SPEC: StreamSpec = spec!("camera/image", CameraImage, rate 30
     by "camera", to ["screw_vision"], buffer 4);
 const KINECT_SKELETON_SPEC: StreamSpec = spec!("kinect/skeleton", KinectSkeleton, rate 30.0,
     budget Some(100.0), Criticality::WhileIn(&[Mode::HandApproach]),
-    by "kinect", to ["supervisor"], buffer 8);
+    by "kinect", to ["supervisor", "controller"], buffer 8);
 const VISION_SCREWS_SPEC: StreamSpec = spec!("vision/screws", ScrewTable, rate 30.0,
     budget Some(100.0), Criticality::WhileIn(&[Mode::ScrewApproach]),
     by "screw_vision", to ["supervisor", "controller"], buffer 8);

@@ -24,8 +24,10 @@ fn main() -> Result<()> {
     let (config, ipc) = args.cell.load()?;
     let node = CellNode::create("supervisor", &ipc)?;
     let budget = |spec| config.staleness_budget_ns(spec);
-    let mut skeletons = node.every(&streams::KINECT_SKELETON).context("opening kinect/skeleton")?;
-    let mut skeleton_age = node.latest(&streams::KINECT_SKELETON, budget(streams::KINECT_SKELETON.spec))?;
+    let mut skeletons = node
+        .latest(&streams::KINECT_SKELETON, budget(streams::KINECT_SKELETON.spec))
+        .context("opening kinect/skeleton")?;
+    let mut last_skeleton = None;
     let mut screws = node.latest(&streams::VISION_SCREWS, budget(streams::VISION_SCREWS.spec))?;
     let mut status = node.latest(&streams::CONTROLLER_STATUS, Some(streams::SUPERVISOR_MODE.spec.period_ns() * 5))?;
     let mut mode_out = node.publisher(&streams::SUPERVISOR_MODE).context("opening supervisor/mode")?;
@@ -35,14 +37,15 @@ fn main() -> Result<()> {
     while shutdown.requested().is_none() {
         timer.wait();
         let now = monotonic_ns();
-        let skeleton_fresh = skeleton_age.poll(now).is_fresh();
+        let skeleton_fresh = skeletons.poll(now).is_fresh();
         let screws_fresh = screws.poll(now).is_fresh();
         let status_fresh = status.poll(now).is_fresh();
-        let mut latest_skeleton = None;
-        skeletons.drain(now, |k| latest_skeleton = Some(*k));
+        // The supervisor ticks at 100 Hz, the Kinect at 30: each new sample is seen once.
+        let new_skeleton = skeletons.sample().filter(|k| Some(k.header) != last_skeleton);
+        last_skeleton = skeletons.sample().map(|k| k.header);
         let input = SupervisorInput {
             now_ns: now,
-            new_skeleton: latest_skeleton.as_ref(),
+            new_skeleton,
             skeleton_fresh,
             screws: screws.sample().filter(|_| screws_fresh),
             status: status.sample().filter(|_| status_fresh),

@@ -48,7 +48,7 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
     let dir = tempfile::tempdir()?;
     let teaching_path = dir.path().join("teaching.toml");
     std::fs::write(&teaching_path, toml::to_string(&teaching)?)?;
-    let mut session = Session::start(&teaching_path, &teaching, &ipc, &args.scenario, true)?;
+    let mut session = Session::start(&teaching_path, &teaching, &ipc, &args.scenario, true, None)?;
     let mut state = session.node.latest(&streams::ROBOT_STATE, None)?;
     let mut truth = session.node.latest(&streams::WORLD_TRUTH, None)?;
     let deadline = session.t0_ns() + (scenario.scenario.timeout_s * 1e9) as u64;

@@ -148,7 +148,7 @@ struct Probe {
 pub fn run(args: ChaosArgs) -> Result<i32> {
     let (config, ipc) = args.cell.load()?;
     let scenario: shared_types::scenario::Scenario = cell_runtime::config::load(&args.scenario)?;
-    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, true)?;
+    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, true, None)?;
     let mut probe = Probe {
         status: session.node.every(&streams::CONTROLLER_STATUS)?,
         commands: session.node.every(&streams::ROBOT_COMMAND)?,

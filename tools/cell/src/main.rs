@@ -12,6 +12,7 @@ mod launcher;
 mod probe;
 mod rearm;
 mod render;
+mod vision;
 
 use clap::{Parser, Subcommand};
 
@@ -39,6 +40,15 @@ enum Command {
     Rearm(rearm::RearmArgs),
     /// Lay the cell out under a root folder (binaries, systemd units, config) for packaging.
     Install(install::InstallArgs),
+    /// Record every stream of the table to MCAP (raw and Foxglove channels).
+    Tap(cell_recorder::TapArgs),
+    /// Draw the paper's Fig. 3 (task error and joint velocities over the modes) from an MCAP.
+    Plot(cell_recorder::PlotArgs),
+    /// Republish recorded streams with their original timing.
+    Replay(cell_recorder::ReplayArgs),
+    /// Score a part of the cell on a labelled dataset it generates.
+    #[command(subcommand)]
+    Eval(EvalCommand),
     /// Render one simulated camera frame to PNG.
     Render(render::RenderArgs),
     /// Validate config files and print the stream table.
@@ -52,6 +62,12 @@ enum Command {
 }
 
 #[derive(Debug, Subcommand)]
+enum EvalCommand {
+    /// Screw vision: hole recall, insertion delay, false insertions, position error.
+    Vision(vision::EvalVisionArgs),
+}
+
+#[derive(Debug, Subcommand)]
 enum BenchCommand {
     /// A camera frame across processes: iceoryx2 zero-copy against a UNIX domain socket.
     Ipc(bench_ipc::BenchIpcArgs),
@@ -59,6 +75,10 @@ enum BenchCommand {
     Control(bench_control::BenchControlArgs),
     /// The simulated camera's renderer (ms per 1024x768 frame).
     Render(render::BenchRenderArgs),
+    /// Screw vision per 1024x768 frame on one core.
+    Vision(vision::BenchVisionArgs),
+    /// The controller-like loop's wake-up p99 with the tap on and off.
+    Tap(cell_recorder::BenchTapArgs),
 }
 
 fn main() {
@@ -80,6 +100,12 @@ fn main() {
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),
         Command::Bench(BenchCommand::Render(args)) => render::bench(args),
         Command::Render(args) => render::run(args),
+        Command::Bench(BenchCommand::Tap(args)) => cell_recorder::bench::run(args),
+        Command::Bench(BenchCommand::Vision(args)) => vision::bench(args),
+        Command::Eval(EvalCommand::Vision(args)) => vision::eval(args),
+        Command::Tap(args) => cell_recorder::tap::run(args),
+        Command::Plot(args) => cell_recorder::plot::run(args),
+        Command::Replay(args) => cell_recorder::replay::run(args),
         Command::Probe(cmd) => probe::run(cmd),
     };
     match result {

@@ -47,6 +47,9 @@ pub struct RunArgs {
     /// Do not arm the controller at start-up (then `cell rearm` does it).
     #[arg(long)]
     no_arm: bool,
+    /// Do not record the streams to DIR/cell.mcap (and draw no DIR/figure3.png).
+    #[arg(long)]
+    no_tap: bool,
 }
 
 /// Time the cell keeps running after the last touch, so the retreat and any late collision
@@ -90,10 +93,22 @@ pub struct Session {
 impl Session {
     /// Starts every process of `config` (the file at `config_path`), handing `scenario` to
     /// those that take one, and arms the controller once at start-up when `arm` is set.
-    pub fn start(config_path: &Path, config: &CellConfig, ipc: &IpcSettings, scenario: &Path, arm: bool) -> Result<Session> {
+    /// With `tap`, the recorder runs first (and so stops last) and writes that MCAP file.
+    pub fn start(
+        config_path: &Path,
+        config: &CellConfig,
+        ipc: &IpcSettings,
+        scenario: &Path,
+        arm: bool,
+        tap: Option<&Path>,
+    ) -> Result<Session> {
         let config_path = std::fs::canonicalize(config_path)?;
         let scenario_path = std::fs::canonicalize(scenario).unwrap_or(scenario.to_path_buf());
-        let processes = resolve_binaries(&config.launcher.processes, &binary_dir()?)?;
+        let mut specs = config.launcher.processes.clone();
+        if let Some(file) = tap {
+            specs.insert(0, tap_process(file));
+        }
+        let processes = resolve_binaries(&specs, &binary_dir()?)?;
         let t0_ns = monotonic_ns();
         let mut launcher = Launcher {
             config: config.launcher.clone(),
@@ -175,6 +190,17 @@ impl Session {
     }
 }
 
+/// The recorder as a process of the cell: `cell tap --out FILE`, at low priority.
+fn tap_process(file: &Path) -> ProcessConfig {
+    ProcessConfig {
+        name: "tap".into(),
+        binary: "cell".into(),
+        args: vec!["tap".into(), "--out".into(), file.display().to_string(), "--progress-s".into(), "0".into()],
+        role: shared_types::config::ProcessRole::Tool,
+        takes_scenario: false,
+    }
+}
+
 /// Runs the cell until a signal, the duration, the end of the experiment, or a process whose
 /// exit ends the run. Exit code 0 only if every scripted screw was touched without collision.
 pub fn run(args: RunArgs) -> Result<i32> {
@@ -185,7 +211,13 @@ pub fn run(args: RunArgs) -> Result<i32> {
         true => Some(cell_runtime::config::load(&args.scenario)?),
         false => None,
     };
-    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, !args.no_arm)?;
+    let out = match &scenario {
+        Some(s) => args.out.clone().unwrap_or_else(|| PathBuf::from("out").join(&s.scenario.name)),
+        None => args.out.clone().unwrap_or_else(|| PathBuf::from("out")),
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let mcap = (!args.no_tap).then(|| std::path::absolute(out.join("cell.mcap"))).transpose()?;
+    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, !args.no_arm, mcap.as_deref())?;
     let t0_ns = session.t0_ns();
     let screws = scenario.as_ref().map_or(0, |s| s.operator.insertions.len());
     let timeout_s = args.duration.or(scenario.as_ref().map(|s| s.scenario.timeout_s));
@@ -211,8 +243,13 @@ pub fn run(args: RunArgs) -> Result<i32> {
         std::thread::sleep(POLL);
     };
     session.stop(&reason);
+    if let Some(mcap) = &mcap {
+        match cell_recorder::plot_figure3(mcap, &out.join("figure3.png")) {
+            Ok(_) => session.say(&format!("recorded {}; Fig. 3 in {}", mcap.display(), out.join("figure3.png").display())),
+            Err(e) => session.say(&format!("no figure: {e}")),
+        }
+    }
     let Some(scenario) = scenario else { return Ok(if session.failed() { 1 } else { 0 }) };
-    let out = args.out.unwrap_or_else(|| PathBuf::from("out").join(&scenario.scenario.name));
     let duration_s = (monotonic_ns() - t0_ns) as f64 / 1e9;
     let summary = summary::Summary::new(&scenario.scenario.name, screws, &session.observer, duration_s);
     summary.write(&out)?;

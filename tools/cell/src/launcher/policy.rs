@@ -64,6 +64,7 @@ pub fn on_exit(
             }
         }
         ProcessRole::Controller | ProcessRole::Robot => ExitAction::EndRun,
+        ProcessRole::Tool => ExitAction::GiveUp,
     }
 }
 

@@ -1,0 +1,368 @@
+//! The hole table in frame B (paper, IV-B: "a history of holes is kept"): detections matched
+//! frame to frame by nearest neighbour in B, stable ids, insertion by NCC, occlusion by the tool,
+//! tightened holes from the controller.
+//!
+//! - **Matching.** A detection joins the nearest unclaimed hole within one hole diameter (in B).
+//!   A scenario grid has a pitch of at least two diameters (`shared_types::scenario`), so a
+//!   detection within one diameter of a hole is more than one diameter from every other hole.
+//! - **New holes** start tentative and get an id once seen in two consecutive frames, so a speck
+//!   of noise never becomes a hole. A detection nearer than 1.5 diameters to a known hole never
+//!   starts one (a screw's shaft can split or shift a hole's blob).
+//! - **Out of view** a hole keeps its last position, state and image point.
+//! - **Insertion** (see [`InsertionRule`]): the hole patch's NCC with the previous image drops
+//!   below the threshold *and* the hole got brighter, in two consecutive images (so a single
+//!   noisy frame or a lighting change never inserts a screw; detection comes one frame late).
+//!   A hole that reappears (from occlusion or from outside the image) is compared with its
+//!   last empty look.
+//! - **Position.** An empty hole's position follows its detections; once a screw is in, the
+//!   screw spoils the blob, so the position is frozen and the image point is predicted from it.
+
+use crate::detect::Detection;
+use crate::geometry::{ToolHull, View};
+use crate::patch::{GreyImage, Patch, Spot, PATCH_DIAMETERS};
+use nalgebra::{Vector2, Vector3};
+use shared_types::samples::{HoleState, IMAGE_HEIGHT, IMAGE_WIDTH, MAX_HOLES};
+
+/// Tentative plus confirmed tracks held at most.
+const MAX_TRACKS: usize = 2 * MAX_HOLES;
+/// No new hole starts within this many hole diameters of a known one.
+const NEW_HOLE_EXCLUSION: f64 = 1.5;
+
+/// What a hole holds, whatever the camera sees of it now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Content {
+    /// No screw.
+    Empty,
+    /// A screw went in at the image with this sequence number.
+    Inserted {
+        /// `image_sequence` of the image that confirmed the insertion.
+        since: u64,
+    },
+    /// The controller tightened it (never a target again).
+    Tightened,
+}
+
+/// The parts vision looks for (`[vision]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Parts {
+    /// Hole diameter [m].
+    pub hole_diameter_m: f64,
+    /// Screw diameter [m].
+    pub screw_diameter_m: f64,
+    /// Tip height over the flank [m].
+    pub screw_protrusion_m: f64,
+}
+
+/// When a patch change counts as a new screw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InsertionRule {
+    /// NCC below this is a change (`[vision] ncc_threshold`).
+    pub ncc_threshold: f64,
+    /// The hole's relative brightness must rise by at least this fraction of its darkness
+    /// (`1 - level`): a quarter of the area fraction a screw's tip covers head-on,
+    /// `(d_screw/d_hole)^2 / 4` (seen obliquely, the shaft covers more of the hole but may be
+    /// darker than the tip).
+    pub min_brightening: f64,
+}
+
+impl InsertionRule {
+    fn brightened(&self, reference: f64, now: f64) -> bool {
+        now - reference >= self.min_brightening * (1.0 - reference).max(0.1)
+    }
+
+    /// Twice the rise: for looks from different viewpoints, whose levels differ a little even
+    /// for an unchanged hole.
+    fn much_brighter(&self, reference: f64, now: f64) -> bool {
+        now - reference >= 2.0 * self.min_brightening * (1.0 - reference).max(0.1)
+    }
+}
+
+/// A change seen once, waiting for the next image to confirm it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Suspect {
+    /// The patch from before the change, if the change was seen between two images.
+    reference: Option<Patch>,
+    /// The hole level before the change.
+    level: f64,
+}
+
+/// One hole of the table.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Track {
+    /// Stable id, or `None` while tentative.
+    pub id: Option<u32>,
+    /// Centre in B [m].
+    pub base_position: Vector3<f64>,
+    /// Last image point [px].
+    pub image_point: Vector2<f64>,
+    /// Projected hole diameter at the last look [px].
+    pub diameter_px: f64,
+    /// What it holds.
+    pub content: Content,
+    /// The tool covers it in the current image.
+    pub occluded: bool,
+    /// NCC of its patch with the previous image (1 when not judged).
+    pub correlation: f64,
+    /// Brightness of its screw region over the flank's at the last judged look.
+    pub level: f64,
+    /// Its patch in the previous image, if judged there.
+    previous: Option<Patch>,
+    /// Its relative brightness at its last empty look.
+    empty_level: Option<f64>,
+    suspect: Option<Suspect>,
+    hits: u32,
+    matched: bool,
+}
+
+impl Track {
+    fn new(d: &Detection) -> Track {
+        Track {
+            id: None,
+            base_position: d.base_position,
+            image_point: d.image_point,
+            diameter_px: d.footprint.diameter,
+            content: Content::Empty,
+            occluded: false,
+            correlation: 1.0,
+            level: 0.0,
+            previous: None,
+            empty_level: None,
+            suspect: None,
+            hits: 1,
+            matched: true,
+        }
+    }
+
+    /// True when a detection of this image joined it.
+    pub fn detected(&self) -> bool {
+        self.matched
+    }
+
+    /// The state published for it.
+    pub fn state(&self) -> HoleState {
+        match (self.content, self.occluded) {
+            (Content::Tightened, _) => HoleState::Tightened,
+            (_, true) => HoleState::Occluded,
+            (Content::Inserted { .. }, false) => HoleState::Inserted,
+            (Content::Empty, false) => HoleState::Empty,
+        }
+    }
+}
+
+/// What the tracker needs from one image besides the detections.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameContext<'a> {
+    /// The image's camera model.
+    pub view: &'a View,
+    /// Half-resolution frame.
+    pub half: GreyImage<'a>,
+    /// The tool's silhouette.
+    pub tool: &'a ToolHull,
+    /// Sequence of the image.
+    pub image_sequence: u64,
+    /// Bit i: hole id i was tightened.
+    pub tightened_mask: u64,
+}
+
+/// The hole table and its matching state.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    parts: Parts,
+    rule: InsertionRule,
+    tracks: Vec<Track>,
+    next_id: u32,
+    pairs: Vec<(f64, usize, usize)>,
+    claimed: Vec<bool>,
+    patch: Patch,
+}
+
+impl Tracker {
+    /// An empty table for `parts`.
+    pub fn new(parts: Parts, rule: InsertionRule) -> Tracker {
+        Tracker {
+            parts,
+            rule,
+            tracks: Vec::with_capacity(MAX_TRACKS),
+            next_id: 0,
+            pairs: Vec::with_capacity(MAX_TRACKS * crate::detect::MAX_DETECTIONS),
+            claimed: Vec::with_capacity(crate::detect::MAX_DETECTIONS),
+            patch: Patch::default(),
+        }
+    }
+
+    /// The holes with an id (in no particular order).
+    pub fn holes(&self) -> impl Iterator<Item = &Track> {
+        self.tracks.iter().filter(|t| t.id.is_some())
+    }
+
+    /// Folds one image's detections into the table.
+    pub fn update(&mut self, detections: &[Detection], ctx: &FrameContext<'_>) {
+        self.associate(detections);
+        self.tracks.retain(|t| t.id.is_some() || t.matched);
+        self.start_new(detections);
+        for i in 0..self.tracks.len() {
+            self.refresh(i, ctx);
+        }
+        for t in self.tracks.iter_mut() {
+            if let Some(id) = t.id {
+                if id < 64 && ctx.tightened_mask & (1 << id) != 0 {
+                    t.content = Content::Tightened;
+                }
+            }
+        }
+    }
+
+    /// Greedy nearest-neighbour assignment within the gate.
+    fn associate(&mut self, detections: &[Detection]) {
+        let gate = self.parts.hole_diameter_m;
+        self.pairs.clear();
+        for (ti, t) in self.tracks.iter().enumerate() {
+            for (di, d) in detections.iter().enumerate() {
+                let dist = (t.base_position - d.base_position).norm();
+                if dist < gate {
+                    self.pairs.push((dist, ti, di));
+                }
+            }
+        }
+        self.pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        self.claimed.clear();
+        self.claimed.resize(detections.len(), false);
+        for t in self.tracks.iter_mut() {
+            t.matched = false;
+        }
+        for &(_, ti, di) in &self.pairs {
+            let t = &mut self.tracks[ti];
+            if t.matched || self.claimed[di] {
+                continue;
+            }
+            t.matched = true;
+            self.claimed[di] = true;
+            let d = &detections[di];
+            if t.content == Content::Empty {
+                t.base_position = d.base_position;
+            }
+            t.hits += 1;
+            if t.id.is_none() && self.next_id < MAX_HOLES as u32 {
+                t.id = Some(self.next_id);
+                self.next_id += 1;
+            }
+        }
+    }
+
+    fn start_new(&mut self, detections: &[Detection]) {
+        let exclusion = NEW_HOLE_EXCLUSION * self.parts.hole_diameter_m;
+        for (di, d) in detections.iter().enumerate() {
+            if self.claimed[di] || self.tracks.len() == MAX_TRACKS {
+                continue;
+            }
+            let near_known = self
+                .tracks
+                .iter()
+                .any(|t| (t.base_position - d.base_position).norm() < exclusion);
+            if !near_known {
+                self.tracks.push(Track::new(d));
+            }
+        }
+    }
+
+    /// Image point, occlusion, correlation and insertion of track `i` in this image.
+    fn refresh(&mut self, i: usize, ctx: &FrameContext<'_>) {
+        let t = &mut self.tracks[i];
+        let Some(spot) = spot_of(&t.base_position, &self.parts, ctx.view) else {
+            forget_look(t); // out of view: keep the last state
+            return;
+        };
+        t.image_point = spot.hole;
+        t.diameter_px = spot.hole_diameter;
+        // Occluded when the tool touches any part of the patch.
+        let reach = PATCH_DIAMETERS * spot.hole_diameter * core::f64::consts::FRAC_1_SQRT_2
+            + (spot.tip - spot.hole).norm();
+        t.occluded = ctx.tool.signed_distance(&spot.hole) < reach;
+        if t.occluded || t.id.is_none() || self.patch.sample(&ctx.half, &spot).is_err() {
+            forget_look(t);
+            return;
+        }
+        judge(t, &self.patch, &self.rule, ctx.image_sequence);
+    }
+}
+
+/// Where the hole at `B_X` and a screw tip in it appear, if the hole is in the image.
+pub fn spot_of(b_x: &Vector3<f64>, parts: &Parts, view: &View) -> Option<Spot> {
+    let hole = view.project(b_x).filter(in_image)?;
+    let tip_b = b_x + view.flank_normal() * parts.screw_protrusion_m;
+    let tip = view.project(&tip_b)?;
+    let hole_diameter = view.footprint(b_x, parts.hole_diameter_m)?.diameter;
+    Some(Spot {
+        hole,
+        tip,
+        hole_diameter,
+        screw_diameter: hole_diameter * parts.screw_diameter_m / parts.hole_diameter_m,
+    })
+}
+
+/// The hole was not judged in this image: the next judgement starts afresh.
+fn forget_look(t: &mut Track) {
+    t.previous = None;
+    t.suspect = None;
+    t.correlation = 1.0;
+}
+
+/// NCC with the previous image, and the two-image insertion rule.
+fn judge(t: &mut Track, now: &Patch, rule: &InsertionRule, sequence: u64) {
+    let level = now.hole_level();
+    t.level = level;
+    t.correlation = t.previous.as_ref().map_or(1.0, |p| p.ncc(now));
+    if t.content == Content::Empty {
+        t.suspect = match t.suspect.take() {
+            Some(s) => {
+                if s.confirmed_by(now, level, t.matched, rule) {
+                    t.content = Content::Inserted { since: sequence };
+                }
+                None
+            }
+            None => suspect(t, level, rule),
+        };
+        if t.content == Content::Empty && t.suspect.is_none() {
+            t.empty_level = Some(level);
+        }
+    }
+    t.previous = Some(*now);
+}
+
+/// A first sign of a screw: the NCC with the previous image dropped and the region got
+/// brighter; or, for a hole back in view (no previous patch), the hole no longer looks like
+/// one to the detector and is much brighter than at its last empty look.
+fn suspect(t: &Track, level: f64, rule: &InsertionRule) -> Option<Suspect> {
+    match (&t.previous, t.empty_level) {
+        (Some(prev), _) => {
+            let prev_level = prev.hole_level();
+            (t.correlation < rule.ncc_threshold && rule.brightened(prev_level, level)).then_some(
+                Suspect {
+                    reference: Some(*prev),
+                    level: prev_level,
+                },
+            )
+        }
+        (None, Some(empty)) => {
+            (!t.matched && rule.much_brighter(empty, level)).then_some(Suspect {
+                reference: None,
+                level: empty,
+            })
+        }
+        (None, None) => None,
+    }
+}
+
+impl Suspect {
+    /// The next image still shows the change.
+    fn confirmed_by(&self, now: &Patch, level: f64, detected: bool, rule: &InsertionRule) -> bool {
+        match &self.reference {
+            Some(r) => r.ncc(now) < rule.ncc_threshold && rule.brightened(self.level, level),
+            None => !detected && rule.much_brighter(self.level, level),
+        }
+    }
+}
+
+fn in_image(p: &Vector2<f64>) -> bool {
+    p.x >= 0.0 && p.y >= 0.0 && p.x <= IMAGE_WIDTH as f64 && p.y <= IMAGE_HEIGHT as f64
+}

@@ -1,0 +1,148 @@
+//! One generic [`Channel`] per stream of the table, instantiated for each typed handle.
+
+use crate::recorder::{RecordError, Recordable, Recorder, StreamCounts};
+use cell_runtime::node::CellNode;
+use cell_runtime::ports::{Every, PortOpenError};
+use shared_types::streams::{self, Stream, StreamSpec};
+use std::io::{Seek, Write};
+
+/// Calls `$m!(HANDLE)` for every typed stream handle; the one list of what the tap records.
+#[macro_export]
+#[doc(hidden)]
+macro_rules! for_each_stream {
+    ($m:ident) => {
+        $m!(ROBOT_STATE);
+        $m!(ROBOT_COMMAND);
+        $m!(CAMERA_IMAGE);
+        $m!(KINECT_SKELETON);
+        $m!(VISION_SCREWS);
+        $m!(SUPERVISOR_MODE);
+        $m!(CONTROLLER_STATUS);
+        $m!(OPERATOR_REARM);
+        $m!(WORLD_TRUTH);
+    };
+}
+
+/// The streams the typed instantiation covers (a test keeps it equal to `STREAMS`).
+pub fn typed_streams() -> Vec<&'static StreamSpec> {
+    let mut out = Vec::new();
+    macro_rules! push {
+        ($h:ident) => {
+            out.push(streams::$h.spec)
+        };
+    }
+    for_each_stream!(push);
+    out
+}
+
+/// A recorded stream of any payload type.
+pub trait AnyChannel<W: Write + Seek> {
+    /// The stream.
+    fn spec(&self) -> &'static StreamSpec;
+    /// Writes every pending sample; returns how many.
+    fn poll(&mut self, now_ns: u64, recorder: &mut Recorder<W>) -> Result<usize, RecordError>;
+    /// What the reader counted so far.
+    fn counts(&self) -> StreamCounts;
+}
+
+/// Every sample of one stream, into its raw channel.
+pub struct Channel<T: Recordable> {
+    reader: Every<T>,
+}
+
+impl<T: Recordable> Channel<T> {
+    /// Subscribes to `stream` and adds its raw channel to `recorder`.
+    pub fn open<W: Write + Seek>(
+        node: &CellNode,
+        stream: &Stream<T>,
+        recorder: &mut Recorder<W>,
+    ) -> Result<Channel<T>, ChannelOpenError> {
+        recorder.add_stream::<T>(stream.spec)?;
+        Ok(Channel {
+            reader: node.every(stream)?,
+        })
+    }
+}
+
+impl<T: Recordable, W: Write + Seek> AnyChannel<W> for Channel<T> {
+    fn spec(&self) -> &'static StreamSpec {
+        self.reader.spec()
+    }
+
+    fn poll(&mut self, now_ns: u64, recorder: &mut Recorder<W>) -> Result<usize, RecordError> {
+        let spec = self.reader.spec();
+        let mut failed = None;
+        let n = self.reader.drain(now_ns, |sample| {
+            if failed.is_none() {
+                failed = recorder.record(spec, sample).err();
+            }
+        });
+        failed.map_or(Ok(n), Err)
+    }
+
+    fn counts(&self) -> StreamCounts {
+        let c = self.reader.counters();
+        StreamCounts {
+            received: c.received,
+            skipped: c.skipped,
+            invalid: c.invalid,
+            out_of_order: c.out_of_order,
+            publisher_changes: c.publisher_changes,
+        }
+    }
+}
+
+/// Why a stream could not be tapped.
+#[derive(Debug, thiserror::Error)]
+pub enum ChannelOpenError {
+    /// The subscriber could not be opened.
+    #[error(transparent)]
+    Port(#[from] PortOpenError),
+    /// The raw channel could not be added.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+/// Opens a channel for every stream `selected` accepts, in table order.
+pub fn open_channels<W: Write + Seek + 'static>(
+    node: &CellNode,
+    recorder: &mut Recorder<W>,
+    selected: &dyn Fn(&str) -> bool,
+) -> Result<Vec<Box<dyn AnyChannel<W>>>, ChannelOpenError> {
+    let mut out: Vec<Box<dyn AnyChannel<W>>> = Vec::new();
+    macro_rules! open {
+        ($h:ident) => {
+            if selected(streams::$h.spec.name) {
+                out.push(Box::new(Channel::open(node, &streams::$h, recorder)?));
+            }
+        };
+    }
+    for_each_stream!(open);
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_typed_list_covers_every_stream_of_the_table() {
+        let typed: Vec<&str> = typed_streams().iter().map(|s| s.name).collect();
+        let table: Vec<&str> = streams::STREAMS.iter().map(|s| s.name).collect();
+        assert_eq!(typed, table);
+    }
+
+    #[test]
+    fn every_handle_has_the_layout_of_its_payload() {
+        fn check<T: Recordable>(stream: &Stream<T>) {
+            assert_eq!((stream.spec.type_name)(), T::LAYOUT.type_name);
+            assert_eq!(stream.spec.payload_bytes, T::LAYOUT.size);
+        }
+        macro_rules! c {
+            ($h:ident) => {
+                check(&streams::$h)
+            };
+        }
+        for_each_stream!(c);
+    }
+}

@@ -1,0 +1,395 @@
+//! Foxglove well-known messages (JSON encoding), derived from the raw samples so that Foxglove
+//! shows the cell without knowing our layouts (NOTES section 7: schema names exact, schema
+//! encoding `jsonschema`, message encoding `json`, bytes base64, times `{sec, nsec}`).
+//!
+//! Everything here is pure: samples and poses in, `serde_json::Value` out.
+
+use base64::Engine;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use serde_json::{json, Value};
+use shared_types::robot::{LinkFrames, Pose, JOINTS};
+use shared_types::samples::*;
+
+/// The Foxglove channels the tap writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum FoxgloveTopic {
+    /// The camera as `foxglove.CompressedImage` (PNG).
+    Camera,
+    /// Base, links, tool, camera and Kinect frames as `foxglove.FrameTransforms`.
+    Transforms,
+    /// Measured joint positions and velocities as `foxglove.JointStates`.
+    Joints,
+    /// Mode transitions and controller halts as `foxglove.Log`.
+    Log,
+    /// The Kinect skeleton as `foxglove.SceneUpdate`.
+    Skeleton,
+    /// The vision hole table as `foxglove.SceneUpdate`.
+    Screws,
+}
+
+impl FoxgloveTopic {
+    /// Every topic.
+    pub const ALL: [FoxgloveTopic; 6] = [
+        FoxgloveTopic::Camera,
+        FoxgloveTopic::Transforms,
+        FoxgloveTopic::Joints,
+        FoxgloveTopic::Log,
+        FoxgloveTopic::Skeleton,
+        FoxgloveTopic::Screws,
+    ];
+
+    /// The MCAP topic.
+    pub fn topic(self) -> &'static str {
+        match self {
+            FoxgloveTopic::Camera => "/foxglove/camera",
+            FoxgloveTopic::Transforms => "/foxglove/tf",
+            FoxgloveTopic::Joints => "/foxglove/joint_states",
+            FoxgloveTopic::Log => "/foxglove/log",
+            FoxgloveTopic::Skeleton => "/foxglove/skeleton",
+            FoxgloveTopic::Screws => "/foxglove/screws",
+        }
+    }
+
+    /// The well-known schema name, exactly as Foxglove expects it.
+    pub fn schema_name(self) -> &'static str {
+        match self {
+            FoxgloveTopic::Camera => "foxglove.CompressedImage",
+            FoxgloveTopic::Transforms => "foxglove.FrameTransforms",
+            FoxgloveTopic::Joints => "foxglove.JointStates",
+            FoxgloveTopic::Log => "foxglove.Log",
+            FoxgloveTopic::Skeleton | FoxgloveTopic::Screws => "foxglove.SceneUpdate",
+        }
+    }
+
+    /// The official JSON Schema (a copy of foxglove-schemas/jsonschema in this crate).
+    pub fn schema(self) -> &'static str {
+        match self {
+            FoxgloveTopic::Camera => include_str!("../schemas/CompressedImage.json"),
+            FoxgloveTopic::Transforms => include_str!("../schemas/FrameTransforms.json"),
+            FoxgloveTopic::Joints => include_str!("../schemas/JointStates.json"),
+            FoxgloveTopic::Log => include_str!("../schemas/Log.json"),
+            FoxgloveTopic::Skeleton | FoxgloveTopic::Screws => {
+                include_str!("../schemas/SceneUpdate.json")
+            }
+        }
+    }
+}
+
+/// Frame ids of the 3D scene.
+pub mod frames {
+    /// Robot base B.
+    pub const BASE: &str = "base";
+    /// Links 1..7 are `link1` .. `link7`; link 7 is the flange E.
+    pub const LINKS: [&str; 7] = [
+        "link1", "link2", "link3", "link4", "link5", "link6", "link7",
+    ];
+    /// The tool tip.
+    pub const TOOL: &str = "tool";
+    /// The camera C.
+    pub const CAMERA: &str = "camera";
+    /// The Kinect K.
+    pub const KINECT: &str = "kinect";
+}
+
+/// `{sec, nsec}` of a nanosecond time.
+pub fn time(ns: u64) -> Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+fn vector3(v: &Vector3<f64>) -> Value {
+    json!({"x": v.x, "y": v.y, "z": v.z})
+}
+
+fn point(p: &[f64; 3]) -> Value {
+    json!({"x": p[0], "y": p[1], "z": p[2]})
+}
+
+fn quaternion(r: &Matrix3<f64>) -> Value {
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+    json!({"x": q.i, "y": q.j, "z": q.k, "w": q.w})
+}
+
+fn transform(stamp: u64, parent: &str, child: &str, pose: &Pose) -> Value {
+    json!({
+        "timestamp": time(stamp),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": vector3(&pose.translation.vector),
+        "rotation": quaternion(pose.rotation.matrix()),
+    })
+}
+
+/// `foxglove.FrameTransforms`: base -> link1 -> ... -> link7, link7 -> tool and camera (the
+/// calibrated `E_T_tool`, `E_T_C`), base -> kinect (`B_T_K`), from forward kinematics at q.
+pub fn frame_transforms(
+    stamp: u64,
+    links: &LinkFrames,
+    e_t_tool: &Pose,
+    e_t_c: &Pose,
+    b_t_k: &Pose,
+) -> Value {
+    let mut list = Vec::with_capacity(JOINTS + 3);
+    let mut parent_pose = Pose::identity();
+    let mut parent = frames::BASE;
+    for (i, name) in frames::LINKS.iter().enumerate() {
+        let b_t_i = links.frame(i + 1);
+        list.push(transform(
+            stamp,
+            parent,
+            name,
+            &(parent_pose.inverse() * b_t_i),
+        ));
+        parent_pose = b_t_i;
+        parent = name;
+    }
+    list.push(transform(stamp, parent, frames::TOOL, e_t_tool));
+    list.push(transform(stamp, parent, frames::CAMERA, e_t_c));
+    list.push(transform(stamp, frames::BASE, frames::KINECT, b_t_k));
+    json!({ "transforms": list })
+}
+
+/// `foxglove.JointStates` of the measured joints.
+pub fn joint_states(stamp: u64, state: &RobotState) -> Value {
+    let joints: Vec<Value> = (0..JOINTS)
+        .map(|i| {
+            json!({
+                "name": format!("joint{}", i + 1),
+                "position": state.q[i],
+                "velocity": state.q_dot[i],
+            })
+        })
+        .collect();
+    json!({"timestamp": time(stamp), "joints": joints})
+}
+
+/// Levels of `foxglove.Log`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogLevel {
+    /// Normal operation (mode transitions).
+    Info = 2,
+    /// Something an operator must see (a latched halt).
+    Error = 4,
+}
+
+/// `foxglove.Log`.
+pub fn log(stamp: u64, level: LogLevel, name: &str, message: &str) -> Value {
+    json!({
+        "timestamp": time(stamp),
+        "level": level as u8,
+        "message": message,
+        "name": name,
+        "file": "",
+        "line": 0,
+    })
+}
+
+/// The log line of a supervisor transition, e.g. `SA (ScrewSeen), target screw 2`.
+pub fn mode_message(mode: &SupervisorMode) -> String {
+    let name = Mode::from_wire(mode.mode).map_or("unknown mode", Mode::short_name);
+    let reason = TransitionReason::from_wire(mode.reason)
+        .map_or_else(|| format!("reason {}", mode.reason), |r| format!("{r:?}"));
+    let mut text = format!("{name} ({reason}), transition {}", mode.transition_count);
+    if mode.target_hole >= 0 {
+        text.push_str(&format!(", target screw {}", mode.target_hole + 1));
+    }
+    text
+}
+
+/// The log line of a controller halt change.
+pub fn halt_message(status: &ControllerStatus) -> (LogLevel, String) {
+    if status.halt_latched != 0 {
+        let reason = HaltReason::from_wire(status.halt_reason).map_or_else(
+            || format!("reason {}", status.halt_reason),
+            |r| format!("{r:?}"),
+        );
+        (LogLevel::Error, format!("fault halt latched: {reason}"))
+    } else {
+        (LogLevel::Info, "fault halt cleared (re-armed)".to_string())
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Rgba(f64, f64, f64, f64);
+
+fn color(c: Rgba) -> Value {
+    json!({"r": c.0, "g": c.1, "b": c.2, "a": c.3})
+}
+
+fn identity_pose() -> Value {
+    json!({"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+           "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
+}
+
+fn pose_at(p: &[f64; 3]) -> Value {
+    json!({"position": point(p), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
+}
+
+fn sphere(p: &[f64; 3], diameter: f64, c: Rgba) -> Value {
+    json!({"pose": pose_at(p), "size": {"x": diameter, "y": diameter, "z": diameter},
+           "color": color(c)})
+}
+
+fn text(p: &[f64; 3], s: &str) -> Value {
+    json!({"pose": pose_at(p), "billboard": true, "font_size": 14.0, "scale_invariant": true,
+           "color": color(Rgba(1.0, 1.0, 1.0, 1.0)), "text": s})
+}
+
+fn entity(
+    stamp: u64,
+    frame: &str,
+    id: &str,
+    spheres: Vec<Value>,
+    lines: Vec<Value>,
+    texts: Vec<Value>,
+) -> Value {
+    json!({
+        "timestamp": time(stamp),
+        "frame_id": frame,
+        "id": id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": false,
+        "metadata": [],
+        "arrows": [], "cubes": [], "spheres": spheres, "cylinders": [], "lines": lines,
+        "triangles": [], "texts": texts, "models": [],
+    })
+}
+
+/// Bones of the OpenNI skeleton, as pairs of joint indices.
+const BONES: [(SkeletonJoint, SkeletonJoint); 14] = {
+    use SkeletonJoint::*;
+    [
+        (Head, Neck),
+        (Neck, Torso),
+        (Neck, LeftShoulder),
+        (LeftShoulder, LeftElbow),
+        (LeftElbow, LeftHand),
+        (Neck, RightShoulder),
+        (RightShoulder, RightElbow),
+        (RightElbow, RightHand),
+        (Torso, LeftHip),
+        (LeftHip, LeftKnee),
+        (LeftKnee, LeftFoot),
+        (Torso, RightHip),
+        (RightHip, RightKnee),
+        (RightKnee, RightFoot),
+    ]
+};
+
+/// `foxglove.SceneUpdate` of the skeleton in frame K: a sphere per joint (alpha = confidence)
+/// and the bones. An untracked skeleton is drawn as nothing.
+pub fn skeleton_scene(stamp: u64, s: &KinectSkeleton) -> Value {
+    let (mut spheres, mut lines) = (Vec::new(), Vec::new());
+    if s.tracked != 0 {
+        for (p, &c) in s.joints.iter().zip(&s.confidence) {
+            spheres.push(sphere(
+                p,
+                0.05,
+                Rgba(0.2, 0.8, 1.0, f64::from(c).clamp(0.2, 1.0)),
+            ));
+        }
+        let points: Vec<Value> = BONES
+            .iter()
+            .flat_map(|&(a, b)| [point(&s.joints[a as usize]), point(&s.joints[b as usize])])
+            .collect();
+        lines.push(json!({
+            "type": 2, "pose": identity_pose(), "thickness": 0.02, "scale_invariant": false,
+            "points": points, "color": color(Rgba(0.2, 0.8, 1.0, 1.0)), "colors": [], "indices": [],
+        }));
+    }
+    let id = format!("user{}", s.user_id);
+    json!({"deletions": [], "entities": [entity(stamp, frames::KINECT, &id, spheres, lines, vec![])]})
+}
+
+fn hole_color(state: u32, target: bool) -> Rgba {
+    match (HoleState::from_wire(state), target) {
+        (_, true) => Rgba(1.0, 0.1, 0.1, 1.0),
+        (Some(HoleState::Inserted), _) => Rgba(1.0, 0.8, 0.0, 1.0),
+        (Some(HoleState::Tightened), _) => Rgba(0.1, 0.9, 0.2, 1.0),
+        (Some(HoleState::Occluded), _) => Rgba(0.5, 0.5, 0.5, 0.5),
+        _ => Rgba(0.3, 0.3, 1.0, 0.8),
+    }
+}
+
+/// `foxglove.SceneUpdate` of the vision hole table in frame B: a sphere per hole coloured by
+/// state (the target red) and its screw number (id + 1, as in Fig. 3).
+pub fn screws_scene(stamp: u64, t: &ScrewTable) -> Value {
+    let n = (t.hole_count as usize).min(MAX_HOLES);
+    let (mut spheres, mut texts) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for (i, h) in t.holes[..n].iter().enumerate() {
+        spheres.push(sphere(
+            &h.base_position,
+            0.012,
+            hole_color(h.state, t.target == i as i32),
+        ));
+        texts.push(text(&h.base_position, &format!("{}", h.id + 1)));
+    }
+    json!({"deletions": [], "entities": [entity(stamp, frames::BASE, "screws", spheres, vec![], texts)]})
+}
+
+/// Why a camera frame could not be turned into a PNG.
+#[derive(Debug, thiserror::Error)]
+pub enum ImageEncodeError {
+    /// The frame's size fields disagree with its pixels.
+    #[error("camera frame is {width}x{height} stride {stride}, not a mono8 1024x768 frame")]
+    Geometry {
+        /// Width [px].
+        width: u32,
+        /// Height [px].
+        height: u32,
+        /// Stride [bytes].
+        stride: u32,
+    },
+    /// The PNG encoder failed.
+    #[error("PNG encoding failed")]
+    Png(#[from] png::EncodingError),
+}
+
+/// Width and height of the Foxglove preview: the frame binned 2x2 (the raw channel keeps
+/// every full frame; the preview only has to show what the camera sees).
+pub const PREVIEW_SIZE: (usize, usize) = (IMAGE_WIDTH / 2, IMAGE_HEIGHT / 2);
+
+/// Encodes a mono8 frame, binned 2x2, as PNG into `out` (fast deflate, Sub filter: about a
+/// millisecond per frame; binning also averages sensor noise away, so it compresses).
+pub fn png_mono8(image: &CameraImage, out: &mut Vec<u8>) -> Result<(), ImageEncodeError> {
+    let (w, h, stride) = (image.width, image.height, image.stride);
+    if w as usize != IMAGE_WIDTH || h as usize != IMAGE_HEIGHT || stride != w {
+        return Err(ImageEncodeError::Geometry {
+            width: w,
+            height: h,
+            stride,
+        });
+    }
+    let (pw, ph) = PREVIEW_SIZE;
+    let mut binned = vec![0u8; pw * ph];
+    for (y, row) in binned.chunks_exact_mut(pw).enumerate() {
+        let top = &image.pixels[2 * y * IMAGE_WIDTH..][..IMAGE_WIDTH];
+        let bottom = &image.pixels[(2 * y + 1) * IMAGE_WIDTH..][..IMAGE_WIDTH];
+        for (x, p) in row.iter_mut().enumerate() {
+            let sum = u16::from(top[2 * x])
+                + u16::from(top[2 * x + 1])
+                + u16::from(bottom[2 * x])
+                + u16::from(bottom[2 * x + 1]);
+            *p = ((sum + 2) / 4) as u8;
+        }
+    }
+    out.clear();
+    let mut encoder = png::Encoder::new(&mut *out, pw as u32, ph as u32);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Fast);
+    encoder.set_filter(png::FilterType::Sub);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(&binned)?;
+    writer.finish()?;
+    Ok(())
+}
+
+/// `foxglove.CompressedImage` around PNG bytes, in the camera frame.
+pub fn compressed_image(stamp: u64, png_bytes: &[u8]) -> Value {
+    json!({
+        "timestamp": time(stamp),
+        "frame_id": frames::CAMERA,
+        "data": base64::engine::general_purpose::STANDARD.encode(png_bytes),
+        "format": "png",
+    })
+}

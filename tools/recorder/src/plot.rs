@@ -1,0 +1,338 @@
+//! `cell plot`: the paper's Fig. 3 from a recording's controller/status raw channel: the six
+//! components of e = s - s* on top, the seven joint velocities below, over time, with bands
+//! for HA, SA and CT and the screw number (target hole + 1) on each SA/CT band.
+
+use crate::read::{decode, for_each_raw, require_streams, RecordingReadError};
+use plotters::prelude::*;
+use shared_types::samples::{ControllerStatus, Mode, JOINTS};
+use shared_types::streams;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `cell plot`.
+#[derive(Debug, Clone, clap::Args)]
+#[command(after_help = "Example:\n  cell plot run.mcap --out fig3.png\n\n\
+Reads the raw controller/status channel written by `cell tap`; the file must be complete \
+(finished on SIGINT/SIGTERM or --duration).")]
+pub struct PlotArgs {
+    /// The recording.
+    #[arg(value_name = "FILE.mcap")]
+    pub mcap: PathBuf,
+    /// The PNG to write.
+    #[arg(long, default_value = "fig3.png", value_name = "FILE.png")]
+    pub out: PathBuf,
+    /// Image width [px].
+    #[arg(long, default_value_t = 1600)]
+    pub width: u32,
+    /// Image height [px].
+    #[arg(long, default_value_t = 1000)]
+    pub height: u32,
+}
+
+/// Why the figure could not be drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The recording is unreadable or lacks controller/status.
+    #[error(transparent)]
+    Read(#[from] RecordingReadError),
+    /// Drawing or writing the PNG failed.
+    #[error("{path}: drawing failed: {reason}")]
+    Draw {
+        /// The PNG.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
+    },
+    /// The image size is unusable.
+    #[error("image size {width}x{height} is outside 200x200 .. 10000x10000")]
+    Size {
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+    },
+}
+
+/// One mode band of the figure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    /// The mode.
+    pub mode: Mode,
+    /// Start and end [s from the first status].
+    pub start_s: f64,
+    /// End [s].
+    pub end_s: f64,
+    /// Screw number (hole id + 1) for SA and CT, if any.
+    pub screw: Option<i32>,
+}
+
+/// The curves of Fig. 3.
+#[derive(Debug, Clone, Default)]
+pub struct Figure3 {
+    /// Time of each status [s from the first].
+    pub t: Vec<f64>,
+    /// Task error e per status.
+    pub e: Vec<[f64; 6]>,
+    /// Commanded q_dot per status [rad/s].
+    pub q_dot: Vec<[f64; JOINTS]>,
+    /// HA, SA and CT bands (Halt leaves a gap).
+    pub bands: Vec<Band>,
+}
+
+impl Figure3 {
+    /// Builds the curves and bands from statuses in time order (`(log_time_ns, status)`).
+    pub fn from_statuses(statuses: impl IntoIterator<Item = (u64, ControllerStatus)>) -> Figure3 {
+        let mut fig = Figure3::default();
+        let mut t0 = None;
+        let mut current: Option<(Mode, i32, f64)> = None;
+        for (ns, s) in statuses {
+            let t = (ns - *t0.get_or_insert(ns)) as f64 * 1e-9;
+            fig.t.push(t);
+            fig.e.push(s.task_error);
+            fig.q_dot.push(s.q_dot);
+            let mode = Mode::from_wire(s.mode).unwrap_or(Mode::Halt);
+            let key = (mode, s.target_hole);
+            if current.map(|(m, h, _)| (m, h)) != Some(key) {
+                fig.close_band(current, t);
+                current = Some((mode, s.target_hole, t));
+            }
+        }
+        let end = fig.t.last().copied().unwrap_or(0.0);
+        fig.close_band(current, end);
+        fig
+    }
+
+    fn close_band(&mut self, band: Option<(Mode, i32, f64)>, end_s: f64) {
+        let Some((mode, hole, start_s)) = band else {
+            return;
+        };
+        if mode == Mode::Halt {
+            return;
+        }
+        let screw = (mode != Mode::HandApproach && hole >= 0).then_some(hole + 1);
+        self.bands.push(Band {
+            mode,
+            start_s,
+            end_s,
+            screw,
+        });
+    }
+
+    /// The band's label, e.g. `SA 2`.
+    pub fn label(band: &Band) -> String {
+        match band.screw {
+            Some(n) => format!("{} {n}", band.mode.short_name()),
+            None => band.mode.short_name().to_string(),
+        }
+    }
+}
+
+/// Reads controller/status from `mcap_path` and draws Fig. 3 into `png_path` (1600x1000).
+pub fn plot_figure3(mcap_path: &Path, png_path: &Path) -> Result<Figure3, PlotError> {
+    plot_figure3_sized(mcap_path, png_path, 1600, 1000)
+}
+
+/// As [`plot_figure3`], at a chosen size.
+pub fn plot_figure3_sized(
+    mcap_path: &Path,
+    png_path: &Path,
+    width: u32,
+    height: u32,
+) -> Result<Figure3, PlotError> {
+    if !(200..=10_000).contains(&width) || !(200..=10_000).contains(&height) {
+        return Err(PlotError::Size { width, height });
+    }
+    let name = streams::CONTROLLER_STATUS.spec.name;
+    let mut statuses = Vec::new();
+    let summary = for_each_raw::<PlotError>(mcap_path, &|t| t == name, |raw| {
+        statuses.push((raw.log_time, decode::<ControllerStatus>(&raw)));
+        Ok(())
+    })?;
+    require_streams(mcap_path, &summary, &[name])?;
+    statuses.sort_by_key(|(t, _)| *t);
+    let fig = Figure3::from_statuses(statuses);
+    draw(&fig, png_path, width, height).map_err(|reason| PlotError::Draw {
+        path: png_path.into(),
+        reason,
+    })?;
+    Ok(fig)
+}
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // DejaVu Sans from the `dejavu` crate: no system fonts needed.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+fn band_color(mode: Mode) -> RGBColor {
+    match mode {
+        Mode::HandApproach => RGBColor(255, 228, 196),
+        Mode::ScrewApproach => RGBColor(204, 229, 255),
+        Mode::CollaborativeTightening => RGBColor(210, 245, 210),
+        Mode::Halt => WHITE,
+    }
+}
+
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values.fold((0.0f64, 0.0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let pad = ((hi - lo) * 0.08).max(1e-3);
+    (lo - pad, hi + pad)
+}
+
+fn draw(fig: &Figure3, path: &Path, width: u32, height: u32) -> Result<(), String> {
+    register_font();
+    let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let (top, bottom) = root.split_vertically(height / 2);
+    let t_end = fig.t.last().copied().unwrap_or(1.0).max(1e-3);
+    const E_NAMES: [&str; 6] = ["e1", "e2", "e3", "e4", "e5", "e6"];
+    const Q_NAMES: [&str; 7] = [
+        "joint 1", "joint 2", "joint 3", "joint 4", "joint 5", "joint 6", "joint 7",
+    ];
+    panel(
+        &top,
+        fig,
+        t_end,
+        "task error e = s - s*",
+        "e",
+        &E_NAMES,
+        |i, k| fig.e[i][k],
+        true,
+    )?;
+    panel(
+        &bottom,
+        fig,
+        t_end,
+        "joint velocities q_dot",
+        "dq/dt [rad/s]",
+        &Q_NAMES,
+        |i, k| fig.q_dot[i][k],
+        false,
+    )?;
+    root.present().map_err(|e| e.to_string())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    fig: &Figure3,
+    t_end: f64,
+    title: &str,
+    y_label: &str,
+    names: &[&str],
+    value: impl Fn(usize, usize) -> f64,
+    labels: bool,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let n = fig.t.len();
+    let (lo, hi) = range(
+        (0..n)
+            .flat_map(|i| (0..names.len()).map(move |k| (i, k)))
+            .map(|(i, k)| value(i, k)),
+    );
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..t_end, lo..hi)
+        .map_err(err)?;
+    for b in &fig.bands {
+        let rect = Rectangle::new(
+            [(b.start_s, lo), (b.end_s, hi)],
+            band_color(b.mode).filled(),
+        );
+        chart.draw_series(std::iter::once(rect)).map_err(err)?;
+        if labels && b.end_s - b.start_s > t_end * 0.01 {
+            let at = ((b.start_s + b.end_s) / 2.0, hi - (hi - lo) * 0.04);
+            let text = Text::new(
+                Figure3::label(b),
+                at,
+                ("sans-serif", 16).into_font().color(&BLACK),
+            );
+            chart.draw_series(std::iter::once(text)).map_err(err)?;
+        }
+    }
+    // The grid over the bands, the curves over both.
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc(y_label)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(err)?;
+    // Decimate to about two points per pixel column; the shape survives, the file stays small.
+    let step = (n / 4000).max(1);
+    for (k, name) in names.iter().enumerate() {
+        let color = Palette99::pick(k).to_rgba();
+        let points = (0..n).step_by(step).map(|i| (fig.t[i], value(i, k)));
+        chart
+            .draw_series(LineSeries::new(points, color.stroke_width(2)))
+            .map_err(err)?
+            .label(*name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(err)
+}
+
+/// `cell plot`.
+pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
+    let fig = plot_figure3_sized(&args.mcap, &args.out, args.width, args.height)?;
+    let bands: Vec<String> = fig.bands.iter().map(Figure3::label).collect();
+    println!(
+        "{}",
+        serde_json::json!({"event": "plot_written", "file": args.out.display().to_string(),
+            "statuses": fig.t.len(), "seconds": fig.t.last().copied().unwrap_or(0.0), "bands": bands})
+    );
+    Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bytemuck::Zeroable;
+
+    fn status(mode: Mode, hole: i32) -> ControllerStatus {
+        let mut s = ControllerStatus::zeroed();
+        s.mode = mode as u32;
+        s.target_hole = hole;
+        s
+    }
+
+    #[test]
+    fn bands_follow_mode_and_target_and_skip_halt() {
+        let seq = [
+            (Mode::Halt, -1),
+            (Mode::HandApproach, -1),
+            (Mode::HandApproach, -1),
+            (Mode::ScrewApproach, 0),
+            (Mode::CollaborativeTightening, 0),
+            (Mode::ScrewApproach, 1),
+            (Mode::ScrewApproach, 1),
+        ];
+        let fig = Figure3::from_statuses(
+            seq.iter()
+                .enumerate()
+                .map(|(i, &(m, h))| (1_000_000_000 + i as u64 * 500_000_000, status(m, h))),
+        );
+        let labels: Vec<String> = fig.bands.iter().map(Figure3::label).collect();
+        assert_eq!(labels, ["HA", "SA 1", "CT 1", "SA 2"]);
+        assert_eq!((fig.bands[0].start_s, fig.bands[0].end_s), (0.5, 1.5));
+        assert_eq!(fig.bands[3].end_s, 3.0);
+        assert_eq!(fig.t.len(), seq.len());
+    }
+}

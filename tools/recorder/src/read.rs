@@ -1,0 +1,300 @@
+//! Reading a recording back: one streaming pass over the file with every CRC checked (chunks
+//! before any of their messages are handed out, the data and summary sections at the end),
+//! raw channels checked against the stream table, and errors that name the file and the fault.
+
+use crate::recorder::{COUNTS_METADATA, RAW_ENCODING};
+use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use shared_types::streams::{self, StreamSpec};
+use std::collections::{BTreeMap, HashMap};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+/// Largest record accepted [bytes]: far above a camera frame, far below a corrupt length.
+const RECORD_LIMIT: usize = 64 << 20;
+
+/// What is wrong with a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingReadError {
+    /// The file could not be read.
+    #[error("{path}: cannot read")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The bytes are not a valid, complete MCAP file.
+    #[error("{path}: not a valid MCAP file ({hint}; found after reading {offset} bytes)")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// Bytes read when the fault showed.
+        offset: u64,
+        /// What it probably means.
+        hint: &'static str,
+        /// The reader's diagnosis.
+        source: mcap::McapError,
+    },
+    /// A raw channel's schema or encoding does not match the stream table of this build.
+    #[error("{path}: channel {topic}: {problem}")]
+    Channel {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// What does not match.
+        problem: String,
+    },
+    /// A raw message has the wrong size for its payload.
+    #[error("{path}: {topic} message {index}: {len} bytes, the payload has {expected}")]
+    MessageSize {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: &'static str,
+        /// Index of the message on its channel.
+        index: u64,
+        /// Its size.
+        len: usize,
+        /// The payload's size.
+        expected: usize,
+    },
+    /// A message refers to a channel the file never declared.
+    #[error("{path}: a message refers to undeclared channel {channel}")]
+    UnknownChannel {
+        /// The file.
+        path: PathBuf,
+        /// The channel id.
+        channel: u16,
+    },
+    /// A stream asked for has no raw channel in the file.
+    #[error("{path}: no raw {topic} messages (the file has raw messages of: {present})")]
+    Missing {
+        /// The file.
+        path: PathBuf,
+        /// The stream.
+        topic: &'static str,
+        /// The raw channels present.
+        present: String,
+    },
+}
+
+/// One raw message of a recorded stream.
+#[derive(Debug)]
+pub struct RawSample<'a> {
+    /// The stream.
+    pub spec: &'static StreamSpec,
+    /// Log time: the sample's publish time [ns, CLOCK_MONOTONIC].
+    pub log_time: u64,
+    /// The sample's source time [ns].
+    pub publish_time: u64,
+    /// The payload bytes, exactly `spec.payload_bytes` long.
+    pub data: &'a [u8],
+}
+
+/// What a full pass found.
+#[derive(Debug, Default, Clone)]
+pub struct RecordingSummary {
+    /// Raw messages per stream.
+    pub messages: BTreeMap<&'static str, u64>,
+    /// Every metadata record, by name.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+impl RecordingSummary {
+    /// The tap's counts (`robotcell.tap.counts`), if the file has them.
+    pub fn counts(&self) -> Option<&BTreeMap<String, String>> {
+        self.metadata.get(COUNTS_METADATA)
+    }
+}
+
+fn hint(e: &mcap::McapError) -> &'static str {
+    use mcap::McapError::*;
+    match e {
+        UnexpectedEof | UnexpectedEoc => {
+            "truncated: the file ends mid-record, e.g. the tap was killed"
+        }
+        BadMagic => "not an MCAP file, or truncated before its end magic",
+        BadChunkCrc { .. } | BadDataCrc { .. } | BadSummaryCrc { .. } => {
+            "corrupt: a CRC does not match"
+        }
+        _ => "corrupt or truncated",
+    }
+}
+
+struct Channels {
+    by_id: HashMap<u16, Option<&'static StreamSpec>>,
+    schemas: HashMap<u16, String>,
+    counts: HashMap<&'static str, u64>,
+}
+
+impl Channels {
+    fn channel(
+        &mut self,
+        path: &Path,
+        c: &mcap::records::Channel,
+    ) -> Result<(), RecordingReadError> {
+        let spec = match streams::find(&c.topic) {
+            Some(spec) if c.message_encoding == RAW_ENCODING => spec,
+            _ => {
+                self.by_id.insert(c.id, None);
+                return Ok(());
+            }
+        };
+        let schema = self
+            .schemas
+            .get(&c.schema_id)
+            .map(String::as_str)
+            .unwrap_or("(none)");
+        let expected = (spec.type_name)();
+        if schema != expected {
+            return Err(RecordingReadError::Channel {
+                path: path.into(),
+                topic: c.topic.clone(),
+                problem: format!("schema {schema}, this build reads {expected}"),
+            });
+        }
+        self.by_id.insert(c.id, Some(spec));
+        Ok(())
+    }
+}
+
+/// Reads the whole recording at `path`, checking everything, and calls `on_raw` for each raw
+/// message of the streams `wanted` accepts, in file order. Returns the summary.
+/// `on_raw` may stop the pass early with its own error.
+pub fn for_each_raw<E: From<RecordingReadError>>(
+    path: &Path,
+    wanted: &dyn Fn(&str) -> bool,
+    mut on_raw: impl FnMut(RawSample<'_>) -> Result<(), E>,
+) -> Result<RecordingSummary, E> {
+    let io = |source| {
+        E::from(RecordingReadError::Io {
+            path: path.into(),
+            source,
+        })
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_record_length_limit(RECORD_LIMIT),
+    );
+    let mut channels = Channels {
+        by_id: HashMap::new(),
+        schemas: HashMap::new(),
+        counts: HashMap::new(),
+    };
+    let mut summary = RecordingSummary::default();
+    let mut offset = 0u64;
+    while let Some(event) = reader.next_event() {
+        let mcap_err = |source| {
+            E::from(RecordingReadError::Mcap {
+                path: path.into(),
+                offset,
+                hint: hint(&source),
+                source,
+            })
+        };
+        match event.map_err(mcap_err)? {
+            LinearReadEvent::ReadRequest(n) => {
+                let got = file.read(reader.insert(n)).map_err(io)?;
+                offset += got as u64;
+                reader.notify_read(got);
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let record = mcap::parse_record(opcode, data).map_err(mcap_err)?;
+                handle(
+                    path,
+                    record,
+                    &mut channels,
+                    &mut summary,
+                    wanted,
+                    &mut on_raw,
+                )?;
+            }
+        }
+    }
+    summary.messages = channels.counts.into_iter().collect();
+    Ok(summary)
+}
+
+fn handle<E: From<RecordingReadError>>(
+    path: &Path,
+    record: Record<'_>,
+    channels: &mut Channels,
+    summary: &mut RecordingSummary,
+    wanted: &dyn Fn(&str) -> bool,
+    on_raw: &mut impl FnMut(RawSample<'_>) -> Result<(), E>,
+) -> Result<(), E> {
+    match record {
+        Record::Schema { header, .. } => {
+            channels.schemas.insert(header.id, header.name);
+        }
+        Record::Channel(c) => channels.channel(path, &c)?,
+        Record::Metadata(m) => {
+            summary.metadata.insert(m.name, m.metadata);
+        }
+        Record::Message { header, data } => {
+            let spec = match channels.by_id.get(&header.channel_id) {
+                Some(Some(spec)) => *spec,
+                Some(None) => return Ok(()),
+                None => {
+                    let e = RecordingReadError::UnknownChannel {
+                        path: path.into(),
+                        channel: header.channel_id,
+                    };
+                    return Err(e.into());
+                }
+            };
+            let index = channels.counts.entry(spec.name).or_insert(0);
+            if data.len() != spec.payload_bytes {
+                return Err(RecordingReadError::MessageSize {
+                    path: path.into(),
+                    topic: spec.name,
+                    index: *index,
+                    len: data.len(),
+                    expected: spec.payload_bytes,
+                }
+                .into());
+            }
+            *index += 1;
+            if wanted(spec.name) {
+                on_raw(RawSample {
+                    spec,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: &data,
+                })?;
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Checks that `summary` has a raw channel with messages for each of `names`.
+pub fn require_streams(
+    path: &Path,
+    summary: &RecordingSummary,
+    names: &[&'static str],
+) -> Result<(), RecordingReadError> {
+    for &topic in names {
+        if summary.messages.get(topic).copied().unwrap_or(0) == 0 {
+            let present: Vec<&str> = summary.messages.keys().copied().collect();
+            return Err(RecordingReadError::Missing {
+                path: path.into(),
+                topic,
+                present: present.join(", "),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Decodes a raw payload; the reader checked the size already.
+pub fn decode<T: bytemuck::Pod>(sample: &RawSample<'_>) -> T {
+    bytemuck::pod_read_unaligned(sample.data)
+}

@@ -1,0 +1,376 @@
+//! `cell tap`: a low-priority process that records every stream into MCAP.
+
+use crate::channels::{open_channels, AnyChannel, ChannelOpenError};
+use crate::recorder::{write_options, FoxgloveSettings, RecordError, Recorder, StreamCounts};
+use cell_runtime::clock::monotonic_ns;
+use cell_runtime::node::{CellNode, IpcSettings, NodeCreateError};
+use shared_types::config::CellConfig;
+use shared_types::streams::{self, STREAMS};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Arguments of `cell tap`.
+#[derive(Debug, Clone, clap::Args)]
+#[command(after_help = "Examples:\n  cell tap --out run.mcap\n  \
+cell tap --out perception.mcap --streams camera/image,kinect/skeleton --duration 30\n\n\
+Stops and finishes the file on SIGINT/SIGTERM or after --duration; a chunk is finished every \
+second, so a SIGKILL loses at most about a second. Counts go to the file's metadata \
+(robotcell.tap.counts).")]
+pub struct TapArgs {
+    /// The MCAP file to write (replaced if it exists).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub out: PathBuf,
+    /// Comma-separated stream names to record (default: every stream of the table).
+    #[arg(long, value_delimiter = ',', value_name = "a,b")]
+    pub streams: Option<Vec<String>>,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Write chunks uncompressed instead of zstd.
+    #[arg(long)]
+    pub no_compression: bool,
+    /// zstd level of the chunks (1 fastest .. 19).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub zstd_level: u32,
+    /// Write only the raw channels, no Foxglove ones.
+    #[arg(long)]
+    pub no_foxglove: bool,
+    /// Rate of the Foxglove PNG camera channel [Hz]; the raw channel keeps every frame.
+    #[arg(long, default_value_t = 10.0, value_name = "HZ")]
+    pub image_hz: f64,
+    /// Rate of the Foxglove transforms and joint states [Hz].
+    #[arg(long, default_value_t = 50.0, value_name = "HZ")]
+    pub transforms_hz: f64,
+    /// Run under SCHED_IDLE instead of nice 10 SCHED_OTHER (drops more on a busy machine).
+    #[arg(long)]
+    pub idle: bool,
+    /// Seconds between progress lines on stderr (0: none).
+    #[arg(long, default_value_t = 5.0, value_name = "S")]
+    pub progress_s: f64,
+    #[allow(missing_docs)]
+    #[command(flatten)]
+    pub cell: cell_runtime::cli::CellArgs,
+}
+
+/// Why a tap could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum TapError {
+    /// A name given to --streams is not in the table.
+    #[error("--streams: unknown stream {name:?}; the table has: {known}")]
+    UnknownStream {
+        /// The name given.
+        name: String,
+        /// The names the table has.
+        known: String,
+    },
+    /// A number argument is out of range.
+    #[error("{flag} must be a finite number {what}, got {value}")]
+    BadNumber {
+        /// The flag.
+        flag: &'static str,
+        /// The requirement.
+        what: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// The output file could not be created.
+    #[error("cannot create {path}")]
+    Create {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The node could not be created.
+    #[error(transparent)]
+    Node(#[from] NodeCreateError),
+    /// A stream could not be tapped.
+    #[error(transparent)]
+    Channel(#[from] ChannelOpenError),
+    /// Writing failed.
+    #[error("{path}: recording failed")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: RecordError,
+    },
+}
+
+/// What a finished tap wrote.
+#[derive(Debug, Clone)]
+pub struct TapSummary {
+    /// Counts per stream, in table order.
+    pub counts: Vec<(&'static str, StreamCounts)>,
+    /// How long it recorded [s].
+    pub seconds: f64,
+}
+
+/// A tap's settings after checking.
+#[derive(Debug, Clone)]
+pub struct TapOptions {
+    /// The MCAP file.
+    pub out: PathBuf,
+    /// The streams to record (names from the table).
+    pub streams: Vec<&'static str>,
+    /// Stop after this long.
+    pub duration: Option<Duration>,
+    /// zstd level of the chunks, or None for uncompressed.
+    pub zstd_level: Option<u32>,
+    /// The Foxglove channels.
+    pub foxglove: FoxgloveSettings,
+    /// Time between polls of all streams.
+    pub poll_period: Duration,
+    /// Time between progress lines (None: quiet).
+    pub progress: Option<Duration>,
+}
+
+/// Poll period: 5 ms drains a 1 kHz stream's 128-sample buffer long before it fills.
+const POLL_PERIOD: Duration = Duration::from_millis(5);
+/// Chunks are finished at least this often (the most a SIGKILL can lose).
+pub const FLUSH_PERIOD_NS: u64 = 1_000_000_000;
+
+fn positive(flag: &'static str, value: f64) -> Result<f64, TapError> {
+    match value.is_finite() && value > 0.0 {
+        true => Ok(value),
+        false => Err(TapError::BadNumber {
+            flag,
+            what: "above 0",
+            value,
+        }),
+    }
+}
+
+/// Checks `--streams` against the table.
+pub fn select_streams(names: Option<&[String]>) -> Result<Vec<&'static str>, TapError> {
+    let Some(names) = names else {
+        return Ok(STREAMS.iter().map(|s| s.name).collect());
+    };
+    names
+        .iter()
+        .map(|n| {
+            streams::find(n.trim())
+                .map(|s| s.name)
+                .ok_or_else(|| TapError::UnknownStream {
+                    name: n.clone(),
+                    known: STREAMS
+                        .iter()
+                        .map(|s| s.name)
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                })
+        })
+        .collect()
+}
+
+impl TapOptions {
+    /// Checks the arguments and takes the calibration from the cell config.
+    pub fn from_args(args: &TapArgs, config: &CellConfig) -> Result<TapOptions, TapError> {
+        let duration = args
+            .duration
+            .map(|d| positive("--duration", d))
+            .transpose()?;
+        let cal = &config.calibration;
+        Ok(TapOptions {
+            out: args.out.clone(),
+            streams: select_streams(args.streams.as_deref())?,
+            duration: duration.map(Duration::from_secs_f64),
+            zstd_level: match (args.no_compression, args.zstd_level) {
+                (true, _) => None,
+                (false, level @ 1..=19) => Some(level),
+                (false, level) => {
+                    return Err(TapError::BadNumber {
+                        flag: "--zstd-level",
+                        what: "from 1 to 19",
+                        value: level.into(),
+                    })
+                }
+            },
+            foxglove: FoxgloveSettings {
+                enabled: !args.no_foxglove,
+                e_t_tool: cal.tool_in_flange.to_pose(),
+                e_t_c: cal.camera_in_flange.to_pose(),
+                b_t_k: cal.kinect_in_base.to_pose(),
+                transforms_hz: positive("--transforms-hz", args.transforms_hz)?,
+                image_hz: positive("--image-hz", args.image_hz)?,
+            },
+            poll_period: POLL_PERIOD,
+            progress: (args.progress_s > 0.0).then(|| Duration::from_secs_f64(args.progress_s)),
+        })
+    }
+}
+
+fn realtime_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn start_metadata(streams: &[&str]) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert("clock".into(), "CLOCK_MONOTONIC".into());
+    m.insert("log_time".into(), "sample header publish_time_ns".into());
+    m.insert("publish_time".into(), "sample header source_time_ns".into());
+    m.insert("monotonic_at_start_ns".into(), monotonic_ns().to_string());
+    m.insert("realtime_at_start_ns".into(), realtime_ns().to_string());
+    m.insert("streams".into(), streams.join(","));
+    m
+}
+
+fn progress_line(elapsed: f64, channels: &[Box<dyn AnyChannel<BufWriter<File>>>]) -> String {
+    let parts: Vec<String> = channels
+        .iter()
+        .map(|c| {
+            let n = c.counts();
+            format!("{} {} ({} dropped)", c.spec().name, n.received, n.dropped())
+        })
+        .collect();
+    format!("tap: {elapsed:.1} s: {}", parts.join(", "))
+}
+
+/// Records until `stop()` says so or the duration passes; `on_ready` runs once every stream
+/// is subscribed. The caller decides the process priority (see [`run`]).
+pub fn record(
+    ipc: &IpcSettings,
+    options: &TapOptions,
+    stop: &dyn Fn() -> bool,
+    on_ready: impl FnOnce(),
+) -> Result<TapSummary, TapError> {
+    let out = &options.out;
+    let werr = |source| TapError::Write {
+        path: out.clone(),
+        source,
+    };
+    let file = File::create(out).map_err(|source| TapError::Create {
+        path: out.clone(),
+        source,
+    })?;
+    let mut recorder = Recorder::new(
+        BufWriter::with_capacity(1 << 20, file),
+        write_options(options.zstd_level),
+        options.foxglove.clone(),
+        FLUSH_PERIOD_NS,
+        start_metadata(&options.streams),
+    )
+    .map_err(werr)?;
+    let node = CellNode::create("tap", ipc)?;
+    let selected = |name: &str| options.streams.contains(&name);
+    let mut channels = open_channels(&node, &mut recorder, &selected)?;
+    on_ready();
+    let start = monotonic_ns();
+    let mut next_progress = options.progress.map(|p| start + p.as_nanos() as u64);
+    let end = options.duration.map(|d| start + d.as_nanos() as u64);
+    loop {
+        let now = monotonic_ns();
+        for c in channels.iter_mut() {
+            c.poll(now, &mut recorder).map_err(werr)?;
+        }
+        recorder.flush_if_due(now).map_err(werr)?;
+        if let (Some(at), Some(p)) = (next_progress, options.progress) {
+            if now >= at {
+                eprintln!("{}", progress_line((now - start) as f64 * 1e-9, &channels));
+                next_progress = Some(at + p.as_nanos() as u64);
+            }
+        }
+        if stop() || end.is_some_and(|e| now >= e) {
+            break;
+        }
+        std::thread::sleep(options.poll_period);
+    }
+    // One last drain, so what arrived during the final sleep is kept.
+    let now = monotonic_ns();
+    for c in channels.iter_mut() {
+        c.poll(now, &mut recorder).map_err(werr)?;
+    }
+    let counts: Vec<_> = channels
+        .iter()
+        .map(|c| (c.spec().name, c.counts()))
+        .collect();
+    recorder.finish(&counts).map_err(werr)?;
+    Ok(TapSummary {
+        counts,
+        seconds: (now - start) as f64 * 1e-9,
+    })
+}
+
+/// Lowers the calling process's priority: nice 10 (SCHED_OTHER), or SCHED_IDLE.
+pub fn lower_priority(idle: bool) -> std::io::Result<()> {
+    // SAFETY: plain syscalls on the calling process.
+    unsafe {
+        if libc::setpriority(libc::PRIO_PROCESS, 0, 10) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        if idle {
+            let param = libc::sched_param { sched_priority: 0 };
+            if libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `cell tap`: record until SIGINT/SIGTERM or --duration, then print the counts as JSON.
+pub fn run(args: TapArgs) -> anyhow::Result<i32> {
+    use anyhow::Context;
+    let (config, ipc) = args.cell.load()?;
+    let options = TapOptions::from_args(&args, &config)?;
+    if let Err(e) = lower_priority(args.idle) {
+        eprintln!("tap: warning: cannot lower the priority: {e}");
+    }
+    let shutdown =
+        cell_runtime::signals::Shutdown::install().context("installing signal handlers")?;
+    let ready = || {
+        eprintln!(
+            "tap: recording {} streams into {}",
+            options.streams.len(),
+            options.out.display()
+        );
+        cell_runtime::notify::ready();
+    };
+    let summary = record(&ipc, &options, &|| shutdown.requested().is_some(), ready)?;
+    println!("{}", summary_json(&options.out, &summary));
+    Ok(0)
+}
+
+/// The summary line `cell tap` prints on stdout.
+pub fn summary_json(out: &Path, s: &TapSummary) -> serde_json::Value {
+    let streams: serde_json::Map<String, serde_json::Value> = s
+        .counts
+        .iter()
+        .map(|(n, c)| {
+            (
+                n.to_string(),
+                serde_json::json!({"received": c.received, "dropped": c.dropped(),
+                "skipped": c.skipped, "invalid": c.invalid}),
+            )
+        })
+        .collect();
+    serde_json::json!({"event": "tap_finished", "file": out.display().to_string(),
+        "seconds": s.seconds, "streams": streams})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stream_selection_is_checked_against_the_table() {
+        assert_eq!(select_streams(None).unwrap().len(), STREAMS.len());
+        let picked =
+            select_streams(Some(&["camera/image".into(), "kinect/skeleton".into()])).unwrap();
+        assert_eq!(picked, vec!["camera/image", "kinect/skeleton"]);
+        let err = select_streams(Some(&["camera/imag".into()]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("camera/imag") && err.contains("robot/state"),
+            "{err}"
+        );
+        assert!(positive("--duration", f64::NAN).is_err());
+        assert!(positive("--duration", -1.0).is_err());
+    }
+}
