@@ -118,26 +118,29 @@ macro_rules! spec {
     };
 }
 
-// Budgets: DESIGN section 1 and NOTES section 6. Our VMs stall up to ~10 ms, so the 1 kHz
-// streams get 40 ms; a PREEMPT_RT cell PC may tune them down to a few ticks in cell.toml.
+// Budgets: DESIGN section 1 and NOTES section 6, set from gaps measured on a loaded 2-core VM
+// (the whole simulated cell plus the tap; README, "Budgets"): robot/state's worst gap was
+// 12.5 ms (SCHED_FIFO publisher), supervisor/mode's 54.5 ms, vision/screws' 85 ms and
+// kinect/skeleton's 71 ms (SCHED_OTHER publishers). Each default is about twice the worst gap
+// or more; a PREEMPT_RT cell PC may tune them down in cell.toml.
 // Buffers cover at least 100 ms of samples, so a reader that drains at 10 Hz drops nothing.
 const ROBOT_STATE_SPEC: StreamSpec = spec!("robot/state", RobotState, rate 1000.0,
     budget Some(40.0), Criticality::Critical,
     by "world_sim", to ["controller", "camera", "screw_vision"], buffer 128);
 const ROBOT_COMMAND_SPEC: StreamSpec = spec!("robot/command", RobotCommand, rate 1000.0,
-    budget Some(40.0), Criticality::Informational,
+    budget Some(60.0), Criticality::Informational,
     by "controller", to ["world_sim"], buffer 128);
 const CAMERA_IMAGE_SPEC: StreamSpec = spec!("camera/image", CameraImage, rate 30.0,
     budget None, Criticality::Informational,
     by "camera", to ["screw_vision"], buffer 4);
 const KINECT_SKELETON_SPEC: StreamSpec = spec!("kinect/skeleton", KinectSkeleton, rate 30.0,
-    budget Some(100.0), Criticality::WhileIn(&[Mode::HandApproach]),
+    budget Some(200.0), Criticality::WhileIn(&[Mode::HandApproach]),
     by "kinect", to ["supervisor", "controller"], buffer 8);
 const VISION_SCREWS_SPEC: StreamSpec = spec!("vision/screws", ScrewTable, rate 30.0,
-    budget Some(100.0), Criticality::WhileIn(&[Mode::ScrewApproach]),
+    budget Some(200.0), Criticality::WhileIn(&[Mode::ScrewApproach]),
     by "screw_vision", to ["supervisor", "controller"], buffer 8);
 const SUPERVISOR_MODE_SPEC: StreamSpec = spec!("supervisor/mode", SupervisorMode, rate 100.0,
-    budget Some(50.0), Criticality::Critical,
+    budget Some(120.0), Criticality::Critical,
     by "supervisor", to ["controller"], buffer 16);
 const CONTROLLER_STATUS_SPEC: StreamSpec = spec!("controller/status", ControllerStatus,
     rate 1000.0, budget None, Criticality::Informational,

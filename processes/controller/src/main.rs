@@ -50,6 +50,7 @@ fn open_inputs(node: &CellNode, config: &CellConfig) -> Result<InputPorts> {
 /// them) and publishes each tick's outputs when the RT thread unparks it.
 fn publishing_thread(
     ipc: IpcSettings,
+    priority: i32,
     mut outputs: triple_buffer::Output<TickOutputs>,
     shared: Arc<Shared>,
 ) -> Result<std::thread::JoinHandle<()>> {
@@ -61,6 +62,10 @@ fn publishing_thread(
             let status = node.publisher(&streams::CONTROLLER_STATUS)?;
             Ok((node, OutputPorts { command, status }))
         })();
+        // The output path is as real-time as the loop, one priority below it.
+        if let Err(e) = rt::set_fifo_priority((priority - 1).max(1)) {
+            tracing::warn!("publishing thread: {e}");
+        }
         let (_node, mut ports) = match opened {
             Ok(opened) => {
                 let _ = ready_tx.send(Ok(()));
@@ -116,7 +121,7 @@ fn main() -> Result<()> {
     let shared = Arc::new(Shared::default());
     let side = side_thread(Arc::clone(&shared));
     let (mut handoff, outputs) = triple_buffer::triple_buffer(&TickOutputs::default());
-    let publisher = publishing_thread(ipc.clone(), outputs, Arc::clone(&shared)).context("opening the controller's outputs")?;
+    let publisher = publishing_thread(ipc.clone(), config.controller.rt_priority, outputs, Arc::clone(&shared)).context("opening the controller's outputs")?;
     let publisher_thread = publisher.thread().clone();
     let mut out = TickOutputs::default();
     let setup = rt::setup_rt_thread(config.controller.rt_priority, 512 * 1024);

@@ -51,6 +51,7 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
     let mut session = Session::start(&teaching_path, &teaching, &ipc, &args.scenario, true, None)?;
     let mut state = session.node.latest(&streams::ROBOT_STATE, None)?;
     let mut truth = session.node.latest(&streams::WORLD_TRUTH, None)?;
+    let mut screws = session.node.latest(&streams::VISION_SCREWS, None)?;
     let deadline = session.t0_ns() + (scenario.scenario.timeout_s * 1e9) as u64;
     let end = loop {
         if let Some(reason) = session.step()? {
@@ -59,6 +60,7 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         let now = monotonic_ns();
         state.poll(now);
         truth.poll(now);
+        screws.poll(now);
         let in_ct = session.observer.last_status.filter(|s| s.mode == Mode::CollaborativeTightening as u32);
         if let (Some(status), Some(s)) = (in_ct, state.sample()) {
             break Ok((status.target_hole, s.q));
@@ -74,22 +76,36 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         Err(reason) => bail!("calibration failed: {reason}"),
     };
     let truth = truth.sample().context("no world/truth: calibrate needs the simulated cell")?;
-    let row = truth.holes[..truth.hole_count as usize].iter().find(|h| h.id as i32 == hole);
-    let hole_position = Vector3::from(row.context("the target hole is not in world/truth")?.position);
+    // Vision numbers holes its own way: the taught screw is the true hole nearest to where
+    // vision placed the SA target.
+    let table = screws.sample().context("no vision/screws")?;
+    let seen = table.holes[..table.hole_count as usize].iter().find(|h| h.id as i32 == hole);
+    let seen = Vector3::from(seen.context("the SA target is not in the hole table")?.base_position);
+    let nearest = truth.holes[..truth.hole_count as usize]
+        .iter()
+        .min_by(|a, b| {
+            let da = (Vector3::from(a.position) - seen).norm();
+            let db = (Vector3::from(b.position) - seen).norm();
+            da.total_cmp(&db)
+        })
+        .context("world/truth has no holes")?;
+    let hole_position = Vector3::from(nearest.position);
     let approach = taught_approach(&config, &scenario, &q_sa, &hole_position);
     let mut calibrated = config;
     calibrated.tightening.approach = approach.into();
     let text = format!(
-        "# Written by `cell calibrate --scenario {}`: [tightening] approach = E,sa_T_E* (eq. 26),\n# taught on hole {hole}.\n{}",
+        "# Written by `cell calibrate --scenario {}`: [tightening] approach = E,sa_T_E* (eq. 26),\n# taught on hole {}.\n{}",
         args.scenario.display(),
+        nearest.id,
         toml::to_string(&calibrated)?
     );
     std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
     println!(
-        "E,sa_T_E* = ({:.4}, {:.4}, {:.4}) m, taught on hole {hole}; written to {}",
+        "E,sa_T_E* = ({:.4}, {:.4}, {:.4}) m, taught on hole {}; written to {}",
         approach.x,
         approach.y,
         approach.z,
+        nearest.id,
         args.out.display()
     );
     Ok(0)

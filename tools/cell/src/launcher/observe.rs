@@ -160,6 +160,8 @@ impl Observer {
             let reason = HaltReason::from_wire(s.halt_reason).map_or("?".into(), |r| format!("{r:?}"));
             let t = self.t(s.header.source_time_ns);
             match latched {
+                // The start-up latch and the stop at the end of a run are not faults.
+                Some(r) if r == HaltReason::Terminated as u32 => say(format!("t={t:7.2}s controller stopping")),
                 Some(r) if r != HaltReason::AwaitingRearm as u32 => {
                     say(format!("t={t:7.2}s FAULT HALT: {reason}"));
                     self.fault_halts.push(FaultHalt { t, reason });
