@@ -18,8 +18,10 @@ build: deps
 build-release: deps
 	$(CARGO) build --release --workspace --bins
 
-test: build
-	$(CARGO) test --workspace
+# Unit and property tests run in debug (assert_no_alloc checks there); the integration tests
+# drive the release binaries, as a cell would run them.
+test: build build-release
+	ROBOTCELL_BIN_DIR=$(CURDIR)/$(RELEASE) $(CARGO) test --workspace
 
 # The paper's experiment: three screws touched one after another (deploy/scenarios).
 demo: build-release

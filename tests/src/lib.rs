@@ -16,16 +16,21 @@ pub fn workspace() -> PathBuf {
         .to_path_buf()
 }
 
-/// A binary of the workspace, from the same target directory as this test.
+/// Environment variable naming the directory of the binaries under test. `make test` points it
+/// at the release build, so the end-to-end runs see real-time behaviour, not debug-build speed.
+pub const BIN_DIR_ENV: &str = "ROBOTCELL_BIN_DIR";
+
+/// A binary of the workspace: from `$ROBOTCELL_BIN_DIR`, else the target directory of this test.
 pub fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap();
+    let dir = match std::env::var_os(BIN_DIR_ENV) {
+        Some(dir) => PathBuf::from(dir),
+        None => {
+            let exe = std::env::current_exe().unwrap();
+            exe.parent().unwrap().parent().unwrap().to_path_buf()
+        }
+    };
     let path = dir.join(name);
-    assert!(
-        path.is_file(),
-        "{} is not built: run `cargo build --workspace --bins` (make test does)",
-        path.display()
-    );
+    assert!(path.is_file(), "{} is not built: run `cargo build --workspace --bins` (make test does)", path.display());
     path
 }
 

@@ -1,0 +1,31 @@
+//! Issue 8: a fault-injection campaign of 20 faults on the running simulated cell. Every fault
+//! must be detected within its budget, the arm must stand still with no collision and no limit
+//! violation, and the cell must recover after a re-arm; chaos.json and chaos.png are written.
+
+use cell_integration::{bin, workspace, Isolation, Proc};
+use std::time::Duration;
+
+#[test]
+fn twenty_faults_halt_in_budget_and_recover() {
+    let iso = Isolation::new("chaos");
+    let out = iso.dir.path().join("chaos");
+    let mut args = vec!["chaos".to_string(), "--faults".into(), "20".into(), "--seed".into(), "3".into()];
+    args.extend(["--out".to_string(), out.display().to_string()]);
+    args.extend(["--scenario".to_string(), workspace().join("deploy/scenarios/three_screws.toml").display().to_string()]);
+    args.extend(iso.cell_args(&workspace().join("deploy/config/cell.toml")));
+    let mut chaos = Proc::start(&bin("cell"), &args);
+    let status = chaos.wait_exit(Duration::from_secs(1200));
+    chaos.rest();
+    let log = chaos.seen.join("\n");
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("chaos.json")).unwrap_or_else(|e| panic!("no chaos.json ({e}):\n{log}")),
+    )
+    .unwrap();
+    assert_eq!(report["faults"], 20, "{report}");
+    assert_eq!(report["halted_in_budget"], 20, "{report}");
+    assert_eq!(report["recovered"], 20, "{report}");
+    assert_eq!(report["collisions"], 0, "{report}");
+    assert_eq!(report["limit_violations"], 0, "{report}");
+    assert!(out.join("chaos.png").is_file());
+    assert!(status.success(), "{log}");
+}
