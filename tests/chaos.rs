@@ -9,16 +9,29 @@ use std::time::Duration;
 fn twenty_faults_halt_in_budget_and_recover() {
     let iso = Isolation::new("chaos");
     let out = iso.dir.path().join("chaos");
-    let mut args = vec!["chaos".to_string(), "--faults".into(), "20".into(), "--seed".into(), "3".into()];
+    let mut args = vec![
+        "chaos".to_string(),
+        "--faults".into(),
+        "20".into(),
+        "--seed".into(),
+        "3".into(),
+    ];
     args.extend(["--out".to_string(), out.display().to_string()]);
-    args.extend(["--scenario".to_string(), workspace().join("deploy/scenarios/three_screws.toml").display().to_string()]);
+    args.extend([
+        "--scenario".to_string(),
+        workspace()
+            .join("deploy/scenarios/three_screws.toml")
+            .display()
+            .to_string(),
+    ]);
     args.extend(iso.cell_args(&workspace().join("deploy/config/cell.toml")));
     let mut chaos = Proc::start(&bin("cell"), &args);
     let status = chaos.wait_exit(Duration::from_secs(1200));
     chaos.rest();
     let log = chaos.seen.join("\n");
     let report: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("chaos.json")).unwrap_or_else(|e| panic!("no chaos.json ({e}):\n{log}")),
+        &std::fs::read_to_string(out.join("chaos.json"))
+            .unwrap_or_else(|e| panic!("no chaos.json ({e}):\n{log}")),
     )
     .unwrap();
     assert_eq!(report["faults"], 20, "{report}");

@@ -11,24 +11,43 @@ fn three_screws_are_touched_without_collision() {
     let iso = Isolation::new("three");
     let out = iso.dir.path().join("out");
     let mut args = vec!["run".to_string(), "--scenario".into()];
-    args.push(workspace().join("deploy/scenarios/three_screws.toml").display().to_string());
+    args.push(
+        workspace()
+            .join("deploy/scenarios/three_screws.toml")
+            .display()
+            .to_string(),
+    );
     args.extend(["--out".to_string(), out.display().to_string()]);
     args.extend(iso.cell_args(&workspace().join("deploy/config/cell.toml")));
     let mut cell = Proc::start(&bin("cell"), &args);
     let status = cell.wait_exit(Duration::from_secs(600));
     cell.rest();
     let log = cell.seen.join("\n");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap_or_else(|e| panic!("no summary ({e}):\n{log}")))
-            .unwrap();
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json"))
+            .unwrap_or_else(|e| panic!("no summary ({e}):\n{log}")),
+    )
+    .unwrap();
     assert_eq!(summary["screws_total"], 3, "{summary}");
     assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
     assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
     for offset in summary["final_offsets_mm"].as_array().unwrap() {
-        assert!(offset.as_f64().unwrap() <= 2.0, "offset {offset} mm\n{summary}");
+        assert!(
+            offset.as_f64().unwrap() <= 2.0,
+            "offset {offset} mm\n{summary}"
+        );
     }
-    assert_eq!(summary["fault_halts"].as_array().unwrap().len(), 0, "{summary}");
-    let modes: Vec<&str> = summary["transitions"].as_array().unwrap().iter().map(|t| t["to"].as_str().unwrap()).collect();
+    assert_eq!(
+        summary["fault_halts"].as_array().unwrap().len(),
+        0,
+        "{summary}"
+    );
+    let modes: Vec<&str> = summary["transitions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["to"].as_str().unwrap())
+        .collect();
     for mode in ["HA", "SA", "CT"] {
         assert!(modes.contains(&mode), "no {mode} in {modes:?}");
     }

@@ -18,7 +18,11 @@ use std::time::{Duration, Instant};
 const VM_SLACK_NS: u64 = 20_000_000;
 
 fn started(line: &str, name: &str) -> Option<i32> {
-    line.split(&format!("started {name} (pid ")).nth(1)?.trim_end_matches(')').parse().ok()
+    line.split(&format!("started {name} (pid "))
+        .nth(1)?
+        .trim_end_matches(')')
+        .parse()
+        .ok()
 }
 
 #[test]
@@ -28,18 +32,27 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
     let config: CellConfig = cell_runtime::config::load(&config_path).unwrap();
     let out = iso.dir.path().join("out");
     let mut args = vec!["run".to_string(), "--scenario".into()];
-    args.push(workspace().join("deploy/scenarios/three_screws.toml").display().to_string());
+    args.push(
+        workspace()
+            .join("deploy/scenarios/three_screws.toml")
+            .display()
+            .to_string(),
+    );
     args.extend(["--out".to_string(), out.display().to_string()]);
     args.extend(iso.cell_args(&config_path));
     let mut cell = Proc::start(&bin("cell"), &args);
-    let camera = cell.wait_for(Duration::from_secs(60), "camera start", |l| started(l, "camera"));
+    let camera = cell.wait_for(Duration::from_secs(60), "camera start", |l| {
+        started(l, "camera")
+    });
 
     let ipc = IpcSettings::new(&iso.root, &iso.prefix).unwrap();
     let node = CellNode::create("fault-test", &ipc).unwrap();
     let mut status = node.every(&streams::CONTROLLER_STATUS).unwrap();
     let mut screws = node.every(&streams::VISION_SCREWS).unwrap();
     let mut state = node.latest(&streams::ROBOT_STATE, None).unwrap();
-    cell.wait_for(Duration::from_secs(300), "SA", |l| l.contains("-> SA").then_some(()));
+    cell.wait_for(Duration::from_secs(300), "SA", |l| {
+        l.contains("-> SA").then_some(())
+    });
     std::thread::sleep(Duration::from_millis(300));
     // SAFETY: the camera is a child of our child, started for this test.
     unsafe { libc::kill(camera, libc::SIGKILL) };
@@ -49,22 +62,40 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
     let mut halt: Option<(u64, [f64; 7])> = None;
     let deadline = Instant::now() + Duration::from_secs(30);
     while halt.is_none() {
-        assert!(Instant::now() < deadline, "no fault halt after the camera was killed");
+        assert!(
+            Instant::now() < deadline,
+            "no fault halt after the camera was killed"
+        );
         let now = monotonic_ns();
-        screws.drain(now, |t| last_table_ns = last_table_ns.max(t.header.publish_time_ns));
+        screws.drain(now, |t| {
+            last_table_ns = last_table_ns.max(t.header.publish_time_ns)
+        });
         status.drain(now, |s| {
-            if halt.is_none() && s.halt_latched == 1 && s.halt_reason == HaltReason::VisionStale as u32 {
+            if halt.is_none()
+                && s.halt_latched == 1
+                && s.halt_reason == HaltReason::VisionStale as u32
+            {
                 halt = Some((s.header.source_time_ns, s.q_dot));
             }
         });
         std::thread::sleep(Duration::from_millis(1));
     }
     let (halt_ns, q_dot_at_halt) = halt.unwrap();
-    let budget = config.staleness_budget_ns(streams::VISION_SCREWS.spec).unwrap();
+    let budget = config
+        .staleness_budget_ns(streams::VISION_SCREWS.spec)
+        .unwrap();
     let tick = (1e9 / config.controller.rate_hz) as u64;
     let detect = halt_ns - last_table_ns.max(1);
-    println!("halt {:.1} ms after the last hole table (budget {} ms), {:.1} ms after the kill", detect as f64 / 1e6, budget / 1_000_000, (halt_ns - killed_ns) as f64 / 1e6);
-    assert!(last_table_ns > 0 && detect <= budget + tick + VM_SLACK_NS, "detected {detect} ns after the last table");
+    println!(
+        "halt {:.1} ms after the last hole table (budget {} ms), {:.1} ms after the kill",
+        detect as f64 / 1e6,
+        budget / 1_000_000,
+        (halt_ns - killed_ns) as f64 / 1e6
+    );
+    assert!(
+        last_table_ns > 0 && detect <= budget + tick + VM_SLACK_NS,
+        "detected {detect} ns after the last table"
+    );
 
     // Standstill within the jerk-limited stop time of the velocity at the halt.
     let limits = shared_types::robot::JointLimits::lwr4();
@@ -83,13 +114,24 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
         std::thread::sleep(Duration::from_millis(1));
     }
     let still_ns = still_ns.expect("the arm never came to standstill");
-    assert!(still_ns <= stop_by, "standstill {:.0} ms after the halt; bound {:.0} ms", (still_ns - halt_ns) as f64 / 1e6, (stop_by - halt_ns) as f64 / 1e6);
+    assert!(
+        still_ns <= stop_by,
+        "standstill {:.0} ms after the halt; bound {:.0} ms",
+        (still_ns - halt_ns) as f64 / 1e6,
+        (stop_by - halt_ns) as f64 / 1e6
+    );
 
     // The launcher restarts the camera; the operator re-arms; the run completes.
-    cell.wait_for(Duration::from_secs(60), "camera restart", |l| started(l, "camera").filter(|&p| p != camera));
+    cell.wait_for(Duration::from_secs(60), "camera restart", |l| {
+        started(l, "camera").filter(|&p| p != camera)
+    });
     let mut rearmed = false;
     for _ in 0..60 {
-        let rearm = Command::new(bin("cell")).arg("rearm").args(iso.cell_args(&config_path)).output().unwrap();
+        let rearm = Command::new(bin("cell"))
+            .arg("rearm")
+            .args(iso.cell_args(&config_path))
+            .output()
+            .unwrap();
         if rearm.status.success() {
             rearmed = true;
             break;
@@ -100,7 +142,8 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
     let exit = cell.wait_exit(Duration::from_secs(600));
     cell.rest();
     let log = cell.seen.join("\n");
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
     assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
     assert!(exit.success(), "{log}");

@@ -32,7 +32,13 @@ fn rig(test: &str) -> Rig {
     let controller = Proc::start(&bin("cell-controller"), &iso.cell_args(&config_path));
     let ipc = IpcSettings::new(&iso.root, &iso.prefix).unwrap();
     let node = CellNode::create("test-rig", &ipc).unwrap();
-    Rig { iso, config, world, controller, node }
+    Rig {
+        iso,
+        config,
+        world,
+        controller,
+        node,
+    }
 }
 
 /// Plays supervisor and Kinect for `seconds`, asking for HA towards a hand beside the start
@@ -42,7 +48,8 @@ fn drive(rig: &Rig, seconds: f64, mut each: impl FnMut() -> bool) {
     let mut skeleton = rig.node.publisher(&streams::KINECT_SKELETON).unwrap();
     let mut rearm = rig.node.publisher(&streams::OPERATOR_REARM).unwrap();
     let scenario: shared_types::scenario::Scenario =
-        cell_runtime::config::load(&workspace().join("deploy/scenarios/three_screws.toml")).unwrap();
+        cell_runtime::config::load(&workspace().join("deploy/scenarios/three_screws.toml"))
+            .unwrap();
     let first = scenario.operator.insertions[0].hole as usize;
     let hand = scenario.flank.hole_position(first);
     let end = Instant::now() + Duration::from_secs_f64(seconds);
@@ -57,10 +64,14 @@ fn drive(rig: &Rig, seconds: f64, mut each: impl FnMut() -> bool) {
         })
         .unwrap();
         if k % 3 == 0 {
-            skeleton.publish(now, |s| *s = bytemuck::Zeroable::zeroed()).unwrap();
+            skeleton
+                .publish(now, |s| *s = bytemuck::Zeroable::zeroed())
+                .unwrap();
         }
         if k % 50 == 10 {
-            rearm.publish(now, |r| *r = bytemuck::Zeroable::zeroed()).unwrap();
+            rearm
+                .publish(now, |r| *r = bytemuck::Zeroable::zeroed())
+                .unwrap();
         }
         if !each() {
             return;
@@ -81,7 +92,10 @@ fn a_killed_controller_leaves_the_robot_to_stop_itself() {
     let mut killed_ns = None;
     let mut lost_ns = None;
     let mut still_ns = None;
-    let node_budget = rig.config.staleness_budget_ns(streams::ROBOT_COMMAND.spec).unwrap();
+    let node_budget = rig
+        .config
+        .staleness_budget_ns(streams::ROBOT_COMMAND.spec)
+        .unwrap();
     let mut peak_speed = [0.0f64; 7];
     drive(&rig, 60.0, || {
         state.poll(monotonic_ns());
@@ -108,10 +122,23 @@ fn a_killed_controller_leaves_the_robot_to_stop_itself() {
     let lost = lost_ns.expect("world_sim never flagged the lost link");
     let still = still_ns.expect("world_sim never stopped the arm");
     let limits = shared_types::robot::JointLimits::lwr4();
-    let brake_ns = (0..7).map(|i| peak_speed[i].abs() / limits.a_max[i]).fold(0.0, f64::max) * 1e9;
-    println!("link lost {:.1} ms after the kill, standstill {:.1} ms later", (lost - killed) as f64 / 1e6, (still - lost) as f64 / 1e6);
-    assert!(lost - killed <= node_budget + 2_000_000 + VM_SLACK_NS, "link loss seen late");
-    assert!((still - lost) as f64 <= brake_ns + 50e6, "braking took too long");
+    let brake_ns = (0..7)
+        .map(|i| peak_speed[i].abs() / limits.a_max[i])
+        .fold(0.0, f64::max)
+        * 1e9;
+    println!(
+        "link lost {:.1} ms after the kill, standstill {:.1} ms later",
+        (lost - killed) as f64 / 1e6,
+        (still - lost) as f64 / 1e6
+    );
+    assert!(
+        lost - killed <= node_budget + 2_000_000 + VM_SLACK_NS,
+        "link loss seen late"
+    );
+    assert!(
+        (still - lost) as f64 <= brake_ns + 50e6,
+        "braking took too long"
+    );
     rig.world.signal(libc::SIGTERM);
     assert!(rig.world.wait_exit(Duration::from_secs(30)).success());
     drop(rig.iso);
@@ -144,10 +171,19 @@ fn a_killed_world_sim_makes_the_controller_halt() {
         halt.is_none()
     });
     let (halt_ns, reason) = halt.expect("the controller never halted");
-    assert_eq!(HaltReason::from_wire(reason), Some(HaltReason::RobotStateStale));
-    let budget = rig.config.staleness_budget_ns(streams::ROBOT_STATE.spec).unwrap();
+    assert_eq!(
+        HaltReason::from_wire(reason),
+        Some(HaltReason::RobotStateStale)
+    );
+    let budget = rig
+        .config
+        .staleness_budget_ns(streams::ROBOT_STATE.spec)
+        .unwrap();
     let tick = (1e9 / rig.config.controller.rate_hz) as u64;
-    println!("halted {:.1} ms after the last robot state", (halt_ns - last_state_ns) as f64 / 1e6);
+    println!(
+        "halted {:.1} ms after the last robot state",
+        (halt_ns - last_state_ns) as f64 / 1e6
+    );
     assert!(halt_ns - last_state_ns <= budget + tick + VM_SLACK_NS);
     rig.controller.signal(libc::SIGTERM);
     assert!(rig.controller.wait_exit(Duration::from_secs(30)).success());

@@ -8,14 +8,25 @@ use std::process::Command;
 
 fn install() -> tempfile::TempDir {
     let root = tempfile::tempdir().unwrap();
-    let out = Command::new(bin("cell")).args(["install", "--root"]).arg(root.path()).output().unwrap();
-    assert!(out.status.success(), "cell install: {}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(bin("cell"))
+        .args(["install", "--root"])
+        .arg(root.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "cell install: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     root
 }
 
 fn units(root: &Path) -> Vec<std::path::PathBuf> {
     let dir = root.join("usr/lib/systemd/system");
-    let mut units: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut units: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     units.sort();
     assert!(units.len() >= 9, "{units:?}");
     units
@@ -28,11 +39,19 @@ fn every_unit_passes_systemd_analyze_verify() {
     // verify --root resolves the targets every unit depends on (sysinit.target, ...) in the
     // root, so give it the host's.
     let host = Path::new("/lib/systemd/system");
-    assert!(host.is_dir(), "no systemd units on this machine: make test installs systemd");
+    assert!(
+        host.is_dir(),
+        "no systemd units on this machine: make test installs systemd"
+    );
     for entry in std::fs::read_dir(host).unwrap() {
         let p = entry.unwrap().path();
         if p.extension().is_some_and(|e| e == "target" || e == "slice") {
-            let _ = std::fs::copy(&p, root.path().join("usr/lib/systemd/system").join(p.file_name().unwrap()));
+            let _ = std::fs::copy(
+                &p,
+                root.path()
+                    .join("usr/lib/systemd/system")
+                    .join(p.file_name().unwrap()),
+            );
         }
     }
     let out = Command::new("systemd-analyze")
@@ -42,7 +61,10 @@ fn every_unit_passes_systemd_analyze_verify() {
         .output()
         .expect("systemd-analyze is missing: make test installs it (tools/install-deps.sh)");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success() && stderr.trim().is_empty(), "systemd-analyze verify:\n{stderr}");
+    assert!(
+        out.status.success() && stderr.trim().is_empty(),
+        "systemd-analyze verify:\n{stderr}"
+    );
 }
 
 fn unit(root: &Path, name: &str) -> String {
@@ -53,7 +75,14 @@ fn unit(root: &Path, name: &str) -> String {
 fn the_units_keep_the_safety_contract() {
     let root = install();
     let controller = unit(root.path(), "robotcell-controller.service");
-    for needed in ["Type=notify", "WatchdogSec=", "LimitRTPRIO=", "LimitMEMLOCK=infinity", "CPUAffinity=", "PartOf=robotcell.target"] {
+    for needed in [
+        "Type=notify",
+        "WatchdogSec=",
+        "LimitRTPRIO=",
+        "LimitMEMLOCK=infinity",
+        "CPUAffinity=",
+        "PartOf=robotcell.target",
+    ] {
         assert!(controller.contains(needed), "controller lacks {needed}");
     }
     for forbidden in ["BindsTo=", "Requires="] {
@@ -62,18 +91,34 @@ fn the_units_keep_the_safety_contract() {
     }
     for name in ["camera", "kinect", "screw-vision", "supervisor"] {
         let u = unit(root.path(), &format!("robotcell-{name}.service"));
-        assert!(u.contains("Restart=always") && u.contains("StartLimitBurst="), "{name}");
+        assert!(
+            u.contains("Restart=always") && u.contains("StartLimitBurst="),
+            "{name}"
+        );
         assert!(u.contains("PartOf=robotcell.target"), "{name}");
     }
     assert!(unit(root.path(), "robotcell-camera.service").contains("DeviceAllow="));
-    assert!(unit(root.path(), "robotcell-world-sim.service").contains("PartOf=robotcell-sim.target"));
+    assert!(
+        unit(root.path(), "robotcell-world-sim.service").contains("PartOf=robotcell-sim.target")
+    );
     for path in units(root.path()) {
         let u = std::fs::read_to_string(&path).unwrap();
         for line in u.lines().filter(|l| !l.starts_with('#')) {
-            assert!(!line.starts_with("PrivateTmp=") && !line.starts_with("DynamicUser="), "{}: {line}", path.display());
-            assert!(!line.starts_with("RemoveIPC=yes"), "{}: {line}", path.display());
+            assert!(
+                !line.starts_with("PrivateTmp=") && !line.starts_with("DynamicUser="),
+                "{}: {line}",
+                path.display()
+            );
+            assert!(
+                !line.starts_with("RemoveIPC=yes"),
+                "{}: {line}",
+                path.display()
+            );
         }
     }
-    assert!(root.path().join("usr/lib/tmpfiles.d/robotcell.conf").is_file());
+    assert!(root
+        .path()
+        .join("usr/lib/tmpfiles.d/robotcell.conf")
+        .is_file());
     assert!(root.path().join("etc/robotcell/cell.toml").is_file());
 }

@@ -80,7 +80,11 @@ impl PoseConfig {
         let m = nalgebra::Matrix3::new(
             r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
         );
-        let t = nalgebra::Translation3::new(self.translation[0], self.translation[1], self.translation[2]);
+        let t = nalgebra::Translation3::new(
+            self.translation[0],
+            self.translation[1],
+            self.translation[2],
+        );
         crate::robot::Pose::from_parts(t, nalgebra::Rotation3::from_matrix_unchecked(m))
     }
 
@@ -304,15 +308,35 @@ pub struct ControllerConfig {
 impl CheckConfig for ControllerConfig {
     fn check(&self, key: &str) -> Result<(), ConfigError> {
         check_number(&join(key, "rate_hz"), self.rate_hz, 1.0, 10_000.0)?;
-        check_number(&join(key, "rt_priority"), self.rt_priority.into(), 1.0, 98.0)?;
+        check_number(
+            &join(key, "rt_priority"),
+            self.rt_priority.into(),
+            1.0,
+            98.0,
+        )?;
         if let Some(cpu) = self.cpu {
             check_number(&join(key, "cpu"), cpu as f64, 0.0, 1023.0)?;
         }
         check_number(&join(key, "task_gain"), self.task_gain, 1e-3, 100.0)?;
-        check_number(&join(key, "joint_limit_gain"), self.joint_limit_gain, 0.0, 100.0)?;
+        check_number(
+            &join(key, "joint_limit_gain"),
+            self.joint_limit_gain,
+            0.0,
+            100.0,
+        )?;
         check_number(&join(key, "damping_max"), self.damping_max, 0.0, 10.0)?;
-        check_number(&join(key, "damping_epsilon"), self.damping_epsilon, 1e-6, 10.0)?;
-        check_number(&join(key, "velocity_fraction"), self.velocity_fraction, 1e-3, 1.0)?;
+        check_number(
+            &join(key, "damping_epsilon"),
+            self.damping_epsilon,
+            1e-6,
+            10.0,
+        )?;
+        check_number(
+            &join(key, "velocity_fraction"),
+            self.velocity_fraction,
+            1e-3,
+            1.0,
+        )?;
         for (i, &v) in self.hand_in_camera.iter().enumerate() {
             check_number(&format!("{key}.hand_in_camera[{i}]"), v, -2.0, 2.0)?;
         }
@@ -320,10 +344,25 @@ impl CheckConfig for ControllerConfig {
             let problem = "the hand must lie in front of the camera (z > 0)";
             return Err(ConfigError::new(join(key, "hand_in_camera"), problem));
         }
-        check_number(&join(key, "screw_standoff_m"), self.screw_standoff_m, 0.01, 1.0)?;
+        check_number(
+            &join(key, "screw_standoff_m"),
+            self.screw_standoff_m,
+            0.01,
+            1.0,
+        )?;
         let standoff = self.screw_standoff_m;
-        check_number(&join(key, "screw_min_depth_m"), self.screw_min_depth_m, 0.001, standoff)?;
-        check_number(&join(key, "converged_error"), self.converged_error, 1e-9, 1.0)
+        check_number(
+            &join(key, "screw_min_depth_m"),
+            self.screw_min_depth_m,
+            0.001,
+            standoff,
+        )?;
+        check_number(
+            &join(key, "converged_error"),
+            self.converged_error,
+            1e-9,
+            1.0,
+        )
     }
 }
 
@@ -382,7 +421,12 @@ pub struct SupervisorConfig {
 impl CheckConfig for SupervisorConfig {
     fn check(&self, key: &str) -> Result<(), ConfigError> {
         let joints = crate::samples::SKELETON_JOINTS as f64;
-        check_number(&join(key, "hand_joint"), self.hand_joint as f64, 0.0, joints - 1.0)?;
+        check_number(
+            &join(key, "hand_joint"),
+            self.hand_joint as f64,
+            0.0,
+            joints - 1.0,
+        )?;
         check_number(&join(key, "min_confidence"), self.min_confidence, 0.0, 1.0)?;
         for i in 0..3 {
             let (lo, hi) = (self.hand_workspace_min[i], self.hand_workspace_max[i]);
@@ -393,9 +437,24 @@ impl CheckConfig for SupervisorConfig {
                 return Err(ConfigError::new(join(key, "hand_workspace_min"), problem));
             }
         }
-        check_number(&join(key, "max_hand_from_flank_m"), self.max_hand_from_flank_m, 0.0, 2.0)?;
-        check_number(&join(key, "max_hand_speed_m_s"), self.max_hand_speed_m_s, 0.1, 20.0)?;
-        check_number(&join(key, "hand_filter_tau_s"), self.hand_filter_tau_s, 0.0, 5.0)?;
+        check_number(
+            &join(key, "max_hand_from_flank_m"),
+            self.max_hand_from_flank_m,
+            0.0,
+            2.0,
+        )?;
+        check_number(
+            &join(key, "max_hand_speed_m_s"),
+            self.max_hand_speed_m_s,
+            0.1,
+            20.0,
+        )?;
+        check_number(
+            &join(key, "hand_filter_tau_s"),
+            self.hand_filter_tau_s,
+            0.0,
+            5.0,
+        )?;
         check_number(&join(key, "hand_confirm_s"), self.hand_confirm_s, 0.0, 5.0)?;
         check_number(&join(key, "sa_done_error"), self.sa_done_error, 1e-6, 1.0)
     }
@@ -520,15 +579,30 @@ pub struct VisionConfig {
 
 impl CheckConfig for VisionConfig {
     fn check(&self, key: &str) -> Result<(), ConfigError> {
-        check_number(&join(key, "hole_diameter_m"), self.hole_diameter_m, 0.001, 0.1)?;
+        check_number(
+            &join(key, "hole_diameter_m"),
+            self.hole_diameter_m,
+            0.001,
+            0.1,
+        )?;
         check_number(
             &join(key, "screw_diameter_m"),
             self.screw_diameter_m,
             0.0005,
             self.hole_diameter_m,
         )?;
-        check_number(&join(key, "screw_protrusion_m"), self.screw_protrusion_m, 0.0, 0.2)?;
-        check_number(&join(key, "tool_diameter_m"), self.tool_diameter_m, 0.001, 0.2)?;
+        check_number(
+            &join(key, "screw_protrusion_m"),
+            self.screw_protrusion_m,
+            0.0,
+            0.2,
+        )?;
+        check_number(
+            &join(key, "tool_diameter_m"),
+            self.tool_diameter_m,
+            0.001,
+            0.2,
+        )?;
         check_number(&join(key, "ncc_threshold"), self.ncc_threshold, -0.99, 0.99)?;
         check_number(&join(key, "size_tolerance"), self.size_tolerance, 0.01, 0.9)
     }
@@ -629,7 +703,10 @@ mod tests {
     fn poses_round_trip_through_the_config_form() {
         let c = 0.3f64.cos();
         let s = 0.3f64.sin();
-        let p = PoseConfig { translation: [0.1, -0.2, 0.3], rotation: [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]] };
+        let p = PoseConfig {
+            translation: [0.1, -0.2, 0.3],
+            rotation: [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
+        };
         let pose = p.to_pose();
         let moved = pose.transform_point(&nalgebra::Point3::new(1.0, 0.0, 0.0));
         assert!((moved.x - (0.1 + c)).abs() < 1e-12 && (moved.z - (0.3 - s)).abs() < 1e-12);

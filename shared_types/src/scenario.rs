@@ -85,8 +85,18 @@ impl FlankSection {
 
 impl CheckConfig for FlankSection {
     fn check(&self, key: &str) -> Result<(), ConfigError> {
-        check_number(&format!("{key}.distance_m"), self.distance_m.abs(), 0.2, 1.5)
-            .map_err(|e| ConfigError::new(format!("{key}.distance_m"), format!("|distance| {}", e.problem)))?;
+        check_number(
+            &format!("{key}.distance_m"),
+            self.distance_m.abs(),
+            0.2,
+            1.5,
+        )
+        .map_err(|e| {
+            ConfigError::new(
+                format!("{key}.distance_m"),
+                format!("|distance| {}", e.problem),
+            )
+        })?;
         let holes = self.hole_count();
         if holes == 0 || holes > MAX_GRID_HOLES {
             return Err(ConfigError::new(
@@ -94,11 +104,26 @@ impl CheckConfig for FlankSection {
                 format!("rows x cols = {holes} holes; 1 to {MAX_GRID_HOLES} allowed"),
             ));
         }
-        check_number(&format!("{key}.hole_diameter_m"), self.hole_diameter_m, 0.002, 0.05)?;
-        check_number(&format!("{key}.screw_diameter_m"), self.screw_diameter_m, 0.001, self.hole_diameter_m)?;
+        check_number(
+            &format!("{key}.hole_diameter_m"),
+            self.hole_diameter_m,
+            0.002,
+            0.05,
+        )?;
+        check_number(
+            &format!("{key}.screw_diameter_m"),
+            self.screw_diameter_m,
+            0.001,
+            self.hole_diameter_m,
+        )?;
         let min_pitch = 2.0 * self.hole_diameter_m;
         check_number(&format!("{key}.pitch_m"), self.pitch_m, min_pitch, 0.5)?;
-        check_number(&format!("{key}.screw_protrusion_m"), self.screw_protrusion_m, 0.002, 0.1)?;
+        check_number(
+            &format!("{key}.screw_protrusion_m"),
+            self.screw_protrusion_m,
+            0.002,
+            0.1,
+        )?;
         for (i, &v) in self.centre_xz.iter().enumerate() {
             check_number(&format!("{key}.centre_xz[{i}]"), v, -1.5, 2.0)?;
         }
@@ -210,7 +235,12 @@ impl CheckConfig for Scenario {
     fn check(&self, _key: &str) -> Result<(), ConfigError> {
         check_number("scenario.timeout_s", self.scenario.timeout_s, 1.0, 3600.0)?;
         for (i, &q) in self.robot.start_q.iter().enumerate() {
-            check_number(&format!("robot.start_q[{i}]"), q, -core::f64::consts::PI, core::f64::consts::PI)?;
+            check_number(
+                &format!("robot.start_q[{i}]"),
+                q,
+                -core::f64::consts::PI,
+                core::f64::consts::PI,
+            )?;
         }
         self.flank.check("flank")?;
         self.check_operator()?;
@@ -224,7 +254,9 @@ impl CheckConfig for Scenario {
         check_number("lighting.gain", l.gain, 0.05, 4.0)?;
         check_number("lighting.gradient", l.gradient, 0.0, 0.9)?;
         check_number("lighting.flicker", l.flicker, 0.0, 0.5)?;
-        self.truth.camera_in_flange.check("truth.camera_in_flange")?;
+        self.truth
+            .camera_in_flange
+            .check("truth.camera_in_flange")?;
         self.truth.kinect_in_base.check("truth.kinect_in_base")?;
         self.truth.camera.check("truth.camera")
     }
@@ -240,7 +272,10 @@ impl Scenario {
         check_number("operator.move_s", o.move_s, 0.1, 30.0)?;
         check_number("operator.dwell_s", o.dwell_s, 0.0, 30.0)?;
         if o.insertions.is_empty() {
-            return Err(ConfigError::new("operator.insert", "the script inserts no screw"));
+            return Err(ConfigError::new(
+                "operator.insert",
+                "the script inserts no screw",
+            ));
         }
         let mut previous_end = f64::NEG_INFINITY;
         for (i, ins) in o.insertions.iter().enumerate() {
@@ -248,13 +283,25 @@ impl Scenario {
             if ins.hole as usize >= self.flank.hole_count() {
                 return Err(ConfigError::new(
                     format!("{key}.hole"),
-                    format!("hole {} does not exist; the grid has {}", ins.hole, self.flank.hole_count()),
+                    format!(
+                        "hole {} does not exist; the grid has {}",
+                        ins.hole,
+                        self.flank.hole_count()
+                    ),
                 ));
             }
             if o.insertions[..i].iter().any(|p| p.hole == ins.hole) {
-                return Err(ConfigError::new(format!("{key}.hole"), format!("hole {} is filled twice", ins.hole)));
+                return Err(ConfigError::new(
+                    format!("{key}.hole"),
+                    format!("hole {} is filled twice", ins.hole),
+                ));
             }
-            check_number(&format!("{key}.at_s"), ins.at_s, 0.0, self.scenario.timeout_s)?;
+            check_number(
+                &format!("{key}.at_s"),
+                ins.at_s,
+                0.0,
+                self.scenario.timeout_s,
+            )?;
             if ins.at_s < previous_end {
                 return Err(ConfigError::new(
                     format!("{key}.at_s"),

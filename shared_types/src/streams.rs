@@ -264,7 +264,11 @@ mod tests {
             if let Some(budget) = s.staleness_budget_ns() {
                 assert!(budget >= 2 * s.period_ns(), "{}", s.name);
             }
-            assert!(s.buffer as f64 >= (s.rate_hz * 0.1).clamp(1.0, 3.0), "{}", s.name);
+            assert!(
+                s.buffer as f64 >= (s.rate_hz * 0.1).clamp(1.0, 3.0),
+                "{}",
+                s.name
+            );
         }
     }
 

@@ -30,7 +30,11 @@ pub fn bin(name: &str) -> PathBuf {
         }
     };
     let path = dir.join(name);
-    assert!(path.is_file(), "{} is not built: run `cargo build --workspace --bins` (make test does)", path.display());
+    assert!(
+        path.is_file(),
+        "{} is not built: run `cargo build --workspace --bins` (make test does)",
+        path.display()
+    );
     path
 }
 

@@ -121,12 +121,19 @@ impl CellController {
     }
 
     /// One tick: writes the command and the status payloads (not their headers).
-    pub fn tick(&mut self, input: &CellInputs, command: &mut RobotCommand, status: &mut ControllerStatus) -> TickOutcome {
+    pub fn tick(
+        &mut self,
+        input: &CellInputs,
+        command: &mut RobotCommand,
+        status: &mut ControllerStatus,
+    ) -> TickOutcome {
         let first = self.measured.is_none();
         if let Some(state) = input.state.any() {
             self.measured = Some(measured_state(state));
         }
-        let Some(measured) = self.measured else { return TickOutcome::NoState };
+        let Some(measured) = self.measured else {
+            return TickOutcome::NoState;
+        };
         if first {
             self.controller.resync(&measured);
         }
@@ -136,11 +143,19 @@ impl CellController {
         }
         self.consider_rearm(input, fault.is_none(), &measured);
         let task = self.task(input);
-        let step = self.controller.step(&StepInput { q: measured.q, command: task }, &mut self.out);
+        let step = self.controller.step(
+            &StepInput {
+                q: measured.q,
+                command: task,
+            },
+            &mut self.out,
+        );
         self.after_step(step, task, &measured);
         let at_rest = self.latch.is_some() && step == StepStatus::Standstill;
         self.write(task, command, status);
-        TickOutcome::Commanded { halted_at_rest: at_rest }
+        TickOutcome::Commanded {
+            halted_at_rest: at_rest,
+        }
     }
 
     /// The first fault this tick shows, if any.
@@ -153,14 +168,20 @@ impl CellController {
         if rejected {
             return Some(HaltReason::InvalidInput);
         }
-        let Some(state) = input.state.fresh() else { return Some(HaltReason::RobotStateStale) };
+        let Some(state) = input.state.fresh() else {
+            return Some(HaltReason::RobotStateStale);
+        };
         // The robot side stopped on its own: only a fault once it has applied our commands.
         if state.status & robot_status::LINK_LOST != 0 && state.last_command_sequence != u64::MAX {
             return Some(HaltReason::RobotLinkLost);
         }
-        let Some(mode) = input.mode.fresh() else { return Some(HaltReason::SupervisorSilent) };
+        let Some(mode) = input.mode.fresh() else {
+            return Some(HaltReason::SupervisorSilent);
+        };
         match Mode::from_wire(mode.mode) {
-            Some(Mode::ScrewApproach) if input.screws.fresh().is_none() => Some(HaltReason::VisionStale),
+            Some(Mode::ScrewApproach) if input.screws.fresh().is_none() => {
+                Some(HaltReason::VisionStale)
+            }
             Some(Mode::HandApproach) if !input.skeleton_fresh => Some(HaltReason::KinectStale),
             _ => None,
         }
@@ -185,7 +206,11 @@ impl CellController {
         }
         if healthy {
             self.latch = None;
-            self.controller.resync(&JointState { q_dot: Default::default(), q_ddot: Default::default(), ..*measured });
+            self.controller.resync(&JointState {
+                q_dot: Default::default(),
+                q_ddot: Default::default(),
+                ..*measured
+            });
         } else {
             self.refused_rearms += 1;
         }
@@ -198,11 +223,17 @@ impl CellController {
         if self.latch.is_some() {
             return TaskCommand::Halt;
         }
-        let Some(mode) = mode else { return TaskCommand::Halt };
+        let Some(mode) = mode else {
+            return TaskCommand::Halt;
+        };
         match Mode::from_wire(mode.mode) {
-            Some(Mode::HandApproach) => TaskCommand::HandApproach { b_x_h: Vector3::from(mode.hand_point) },
+            Some(Mode::HandApproach) => TaskCommand::HandApproach {
+                b_x_h: Vector3::from(mode.hand_point),
+            },
             Some(Mode::ScrewApproach) => screw_position(input.screws.fresh(), mode.target_hole)
-                .map_or(TaskCommand::Halt, |b_x_s| TaskCommand::ScrewApproach { b_x_s }),
+                .map_or(TaskCommand::Halt, |b_x_s| TaskCommand::ScrewApproach {
+                    b_x_s,
+                }),
             Some(Mode::CollaborativeTightening) => TaskCommand::Tighten,
             _ => TaskCommand::Halt,
         }
@@ -213,9 +244,13 @@ impl CellController {
             // A hand or screw that the task cannot use is bad perception, not a fault: the
             // output already is a halting tick.
             StepStatus::Fault(StepError::HandOutOfBounds | StepError::ScrewTooNear) => {}
-            StepStatus::Fault(StepError::InvalidInput) => self.trip(HaltReason::InvalidInput, measured),
+            StepStatus::Fault(StepError::InvalidInput) => {
+                self.trip(HaltReason::InvalidInput, measured)
+            }
             StepStatus::Fault(_) => self.trip(HaltReason::OtgError, measured),
-            StepStatus::TighteningDone if task == TaskCommand::Tighten && (0..64).contains(&self.target_hole) => {
+            StepStatus::TighteningDone
+                if task == TaskCommand::Tighten && (0..64).contains(&self.target_hole) =>
+            {
                 self.tightened_mask |= 1u64 << self.target_hole;
             }
             _ => {}
@@ -232,11 +267,19 @@ impl CellController {
         command.q_dot = c.q_dot.into();
         command.q_ddot = c.q_ddot.into();
         command.mode = mode as u32;
-        command.flags = if self.latch.is_some() { command_flags::FAULT_HALT } else { 0 };
+        command.flags = if self.latch.is_some() {
+            command_flags::FAULT_HALT
+        } else {
+            0
+        };
         status.mode = mode as u32;
         status.halt_reason = self.latch.unwrap_or(HaltReason::None) as u32;
         status.halt_latched = u32::from(self.latch.is_some());
-        status.target_hole = if mode == Mode::Halt { -1 } else { self.target_hole.clamp(-1, 31) };
+        status.target_hole = if mode == Mode::Halt {
+            -1
+        } else {
+            self.target_hole.clamp(-1, 31)
+        };
         status.task_error = self.out.task_error.into();
         status.q_dot = c.q_dot.into();
         status.ct_progress = self.out.progress.clamp(0.0, 1.0);
@@ -245,12 +288,18 @@ impl CellController {
 }
 
 fn measured_state(s: &RobotState) -> JointState {
-    JointState { q: s.q.into(), q_dot: s.q_dot.into(), q_ddot: Default::default() }
+    JointState {
+        q: s.q.into(),
+        q_dot: s.q_dot.into(),
+        q_ddot: Default::default(),
+    }
 }
 
 fn screw_position(screws: Option<&ScrewTable>, hole: i32) -> Option<Vector3<f64>> {
     let t = screws?;
-    let row = t.holes[..t.hole_count as usize].iter().find(|h| h.id as i32 == hole)?;
+    let row = t.holes[..t.hole_count as usize]
+        .iter()
+        .find(|h| h.id as i32 == hole)?;
     Some(Vector3::from(row.base_position))
 }
 
@@ -296,7 +345,13 @@ mod tests {
         mode.mode = Mode::HandApproach as u32;
         mode.hand_point = [0.2, -0.9, 0.35];
         mode.target_hole = -1;
-        World { state, mode, screws: ScrewTable::zeroed(), rejected: 0, rearms: 0 }
+        World {
+            state,
+            mode,
+            screws: ScrewTable::zeroed(),
+            rejected: 0,
+            rearms: 0,
+        }
     }
 
     fn inputs(w: &World) -> CellInputs<'_> {
@@ -327,7 +382,11 @@ mod tests {
         let mut c = CellController::new(ControllerParams::default());
         let mut w = world();
         let (_, st) = tick(&mut c, &inputs(&w));
-        assert_eq!(st.halt_reason, HaltReason::AwaitingRearm as u32, "starts latched");
+        assert_eq!(
+            st.halt_reason,
+            HaltReason::AwaitingRearm as u32,
+            "starts latched"
+        );
         w.rearms = 1;
         let (_, st) = tick(&mut c, &inputs(&w));
         assert_eq!(st.halt_latched, 0, "re-armed");
@@ -338,7 +397,10 @@ mod tests {
     fn nothing_is_commanded_before_the_first_robot_state() {
         let mut c = CellController::new(ControllerParams::default());
         let w = world();
-        let i = CellInputs { state: Input::Missing, ..inputs(&w) };
+        let i = CellInputs {
+            state: Input::Missing,
+            ..inputs(&w)
+        };
         let (mut cmd, mut st) = (RobotCommand::zeroed(), ControllerStatus::zeroed());
         assert_eq!(c.tick(&i, &mut cmd, &mut st), TickOutcome::NoState);
     }
@@ -348,7 +410,10 @@ mod tests {
         let mut c = CellController::new(ControllerParams::default());
         let mut w = world();
         w.rearms = 1;
-        let stale_mode = CellInputs { mode: Input::Stale(&w.mode), ..inputs(&w) };
+        let stale_mode = CellInputs {
+            mode: Input::Stale(&w.mode),
+            ..inputs(&w)
+        };
         let (_, st) = tick(&mut c, &stale_mode);
         assert_eq!(st.halt_latched, 1);
         assert_eq!(c.refused_rearms, 1);
@@ -367,26 +432,42 @@ mod tests {
         }
         let speed_before: f64 = w.state.q_dot.iter().map(|v| v.abs()).sum();
         assert!(speed_before > 0.0, "moving in HA");
-        let stale = CellInputs { state: Input::Stale(&w.state), ..inputs(&w) };
+        let stale = CellInputs {
+            state: Input::Stale(&w.state),
+            ..inputs(&w)
+        };
         let (cmd, st) = tick(&mut c, &stale);
         assert_eq!(st.halt_reason, HaltReason::RobotStateStale as u32);
         assert_eq!(cmd.flags, command_flags::FAULT_HALT);
         // The stop starts from the measured velocity, not from zero and not from a jump.
         for (v, m) in cmd.q_dot.iter().zip(w.state.q_dot) {
-            assert!((v - m).abs() < 0.05, "stop starts at the measured velocity: {v} vs {m}");
+            assert!(
+                (v - m).abs() < 0.05,
+                "stop starts at the measured velocity: {v} vs {m}"
+            );
         }
         let mut at_rest = false;
         for _ in 0..3000 {
             let (mut cmd, mut st) = (RobotCommand::zeroed(), ControllerStatus::zeroed());
-            let i = CellInputs { state: Input::Fresh(&w.state), ..inputs(&w) };
-            if let TickOutcome::Commanded { halted_at_rest: true } = c.tick(&i, &mut cmd, &mut st) {
+            let i = CellInputs {
+                state: Input::Fresh(&w.state),
+                ..inputs(&w)
+            };
+            if let TickOutcome::Commanded {
+                halted_at_rest: true,
+            } = c.tick(&i, &mut cmd, &mut st)
+            {
                 at_rest = true;
                 break;
             }
             follow(&mut w, &cmd);
         }
         assert!(at_rest, "the jerk-limited stop reaches standstill");
-        assert_eq!(c.latch(), Some(HaltReason::RobotStateStale), "and stays latched");
+        assert_eq!(
+            c.latch(),
+            Some(HaltReason::RobotStateStale),
+            "and stays latched"
+        );
     }
 
     #[test]
@@ -418,14 +499,21 @@ mod tests {
                 i.skeleton_fresh = false;
             }
             let (_, st) = tick(&mut c, &i);
-            assert_eq!(HaltReason::from_wire(st.halt_reason), Some(expected), "{what}");
+            assert_eq!(
+                HaltReason::from_wire(st.halt_reason),
+                Some(expected),
+                "{what}"
+            );
         }
     }
 
     #[test]
     fn sigterm_latches_for_good() {
         let (mut c, mut w) = armed();
-        let i = CellInputs { terminate: true, ..inputs(&w) };
+        let i = CellInputs {
+            terminate: true,
+            ..inputs(&w)
+        };
         let (_, st) = tick(&mut c, &i);
         assert_eq!(st.halt_reason, HaltReason::Terminated as u32);
         w.rearms += 1;

@@ -7,9 +7,15 @@ use anyhow::{Context, Result};
 use cell_controller::cell::{CellController, TickOutcome};
 use cell_controller::rt_loop::{run_tick, InputPorts, LoopStats, OutputPorts, TickOutputs};
 use cell_controller::ControllerParams;
-use cell_runtime::{cli::CellArgs, clock::monotonic_ns, node::{CellNode, IpcSettings}, rt, signals::Shutdown};
-use shared_types::config::CellConfig;
+use cell_runtime::{
+    cli::CellArgs,
+    clock::monotonic_ns,
+    node::{CellNode, IpcSettings},
+    rt,
+    signals::Shutdown,
+};
 use clap::Parser;
+use shared_types::config::CellConfig;
 use shared_types::samples::HaltReason;
 use shared_types::streams;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering::Relaxed};
@@ -18,7 +24,9 @@ use std::time::Duration;
 
 /// The 1 kHz joint controller of the screwing cell.
 #[derive(Debug, Parser)]
-#[command(after_help = "Example:\n  cell-controller --config deploy/config/cell.toml\n  cell rearm   # clears its fault latch once every input is healthy")]
+#[command(
+    after_help = "Example:\n  cell-controller --config deploy/config/cell.toml\n  cell rearm   # clears its fault latch once every input is healthy"
+)]
 struct Args {
     #[command(flatten)]
     cell: CellArgs,
@@ -39,9 +47,15 @@ fn open_inputs(node: &CellNode, config: &CellConfig) -> Result<InputPorts> {
     let budget = |spec| config.staleness_budget_ns(spec);
     Ok(InputPorts {
         state: node.latest(&streams::ROBOT_STATE, budget(streams::ROBOT_STATE.spec))?,
-        mode: node.latest(&streams::SUPERVISOR_MODE, budget(streams::SUPERVISOR_MODE.spec))?,
+        mode: node.latest(
+            &streams::SUPERVISOR_MODE,
+            budget(streams::SUPERVISOR_MODE.spec),
+        )?,
         screws: node.latest(&streams::VISION_SCREWS, budget(streams::VISION_SCREWS.spec))?,
-        skeleton: node.latest(&streams::KINECT_SKELETON, budget(streams::KINECT_SKELETON.spec))?,
+        skeleton: node.latest(
+            &streams::KINECT_SKELETON,
+            budget(streams::KINECT_SKELETON.spec),
+        )?,
         rearm: node.latest(&streams::OPERATOR_REARM, None)?,
     })
 }
@@ -95,7 +109,11 @@ fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
         let interval = cell_runtime::notify::watchdog_interval().map(|w| w / 2);
         let (mut ticks, mut latch) = (0, u32::MAX);
         while !shared.done.load(Relaxed) {
-            std::thread::sleep(interval.unwrap_or(Duration::from_millis(100)).min(Duration::from_millis(100)));
+            std::thread::sleep(
+                interval
+                    .unwrap_or(Duration::from_millis(100))
+                    .min(Duration::from_millis(100)),
+            );
             let now = shared.ticks.load(Relaxed);
             if interval.is_some() && now != ticks {
                 cell_runtime::notify::watchdog();
@@ -104,14 +122,19 @@ fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
             let l = shared.latch.load(Relaxed);
             if l != latch {
                 latch = l;
-                tracing::warn!("halt latch: {:?}", HaltReason::from_wire(l).unwrap_or(HaltReason::None));
+                tracing::warn!(
+                    "halt latch: {:?}",
+                    HaltReason::from_wire(l).unwrap_or(HaltReason::None)
+                );
             }
         }
     })
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt().with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .init();
     let args = Args::parse();
     let shutdown = Shutdown::install()?;
     let (config, ipc) = args.cell.load()?;
@@ -121,11 +144,20 @@ fn main() -> Result<()> {
     let shared = Arc::new(Shared::default());
     let side = side_thread(Arc::clone(&shared));
     let (mut handoff, outputs) = triple_buffer::triple_buffer(&TickOutputs::default());
-    let publisher = publishing_thread(ipc.clone(), config.controller.rt_priority, outputs, Arc::clone(&shared)).context("opening the controller's outputs")?;
+    let publisher = publishing_thread(
+        ipc.clone(),
+        config.controller.rt_priority,
+        outputs,
+        Arc::clone(&shared),
+    )
+    .context("opening the controller's outputs")?;
     let publisher_thread = publisher.thread().clone();
     let mut out = TickOutputs::default();
     let setup = rt::setup_rt_thread(config.controller.rt_priority, 512 * 1024);
-    for step in [setup.memory, setup.fifo, setup.timer_slack].into_iter().filter_map(Result::err) {
+    for step in [setup.memory, setup.fifo, setup.timer_slack]
+        .into_iter()
+        .filter_map(Result::err)
+    {
         tracing::warn!("real-time set-up incomplete: {step}");
     }
     if let Some(cpu) = config.controller.cpu {
@@ -148,10 +180,17 @@ fn main() -> Result<()> {
         }
         stats.computed(monotonic_ns() - now, period_ns);
         shared.ticks.store(stats.ticks, Relaxed);
-        shared.latch.store(cell.latch().map_or(0, |r| r as u32), Relaxed);
+        shared
+            .latch
+            .store(cell.latch().map_or(0, |r| r as u32), Relaxed);
         if terminate {
             let deadline = *stop_by.get_or_insert(now + STOP_DEADLINE.as_nanos() as u64);
-            let at_rest = matches!(outcome, TickOutcome::Commanded { halted_at_rest: true } | TickOutcome::NoState);
+            let at_rest = matches!(
+                outcome,
+                TickOutcome::Commanded {
+                    halted_at_rest: true
+                } | TickOutcome::NoState
+            );
             if at_rest || now >= deadline {
                 break;
             }

@@ -67,8 +67,15 @@ impl ControllerParams {
         ControllerParams {
             robot,
             period: 1.0 / c.rate_hz,
-            gains: Gains { task: c.task_gain, joint_limits: c.joint_limit_gain },
-            damping: DampingParams { lambda_max: c.damping_max, epsilon: c.damping_epsilon, ..defaults.damping },
+            gains: Gains {
+                task: c.task_gain,
+                joint_limits: c.joint_limit_gain,
+            },
+            damping: DampingParams {
+                lambda_max: c.damping_max,
+                epsilon: c.damping_epsilon,
+                ..defaults.damping
+            },
             velocity_fraction: c.velocity_fraction,
             b_r_e_star: facing_the_flank(config.flank.distance_m),
             hand: HandApproachParams {
@@ -78,7 +85,10 @@ impl ControllerParams {
                     max: Vector3::from(s.hand_workspace_max),
                 },
             },
-            screw: ScrewApproachParams { e_z_s_star: c.screw_standoff_m, min_depth: c.screw_min_depth_m },
+            screw: ScrewApproachParams {
+                e_z_s_star: c.screw_standoff_m,
+                min_depth: c.screw_min_depth_m,
+            },
             tightening: TighteningParams {
                 approach: Vector3::from(t.approach),
                 retreat: t.retreat_m,
@@ -97,6 +107,7 @@ pub fn facing_the_flank(distance_m: f64) -> Rotation3<f64> {
     if distance_m < 0.0 {
         towards_minus_y
     } else {
-        Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), core::f64::consts::PI) * towards_minus_y
+        Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), core::f64::consts::PI)
+            * towards_minus_y
     }
 }

@@ -52,7 +52,11 @@ pub struct TickOutputs {
 
 impl Default for TickOutputs {
     fn default() -> Self {
-        TickOutputs { time_ns: 0, command: bytemuck::Zeroable::zeroed(), status: bytemuck::Zeroable::zeroed() }
+        TickOutputs {
+            time_ns: 0,
+            command: bytemuck::Zeroable::zeroed(),
+            status: bytemuck::Zeroable::zeroed(),
+        }
     }
 }
 

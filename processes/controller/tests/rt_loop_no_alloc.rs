@@ -19,7 +19,11 @@ static ALLOCATOR: AllocDisabler = AllocDisabler;
 #[test]
 fn ten_thousand_rt_ticks_do_not_allocate() {
     let dir = tempfile::tempdir().unwrap();
-    let ipc = IpcSettings::new(dir.path().to_str().unwrap(), &format!("na{}_", std::process::id())).unwrap();
+    let ipc = IpcSettings::new(
+        dir.path().to_str().unwrap(),
+        &format!("na{}_", std::process::id()),
+    )
+    .unwrap();
     let node = CellNode::create("controller", &ipc).unwrap();
     let peers = CellNode::create("peers", &ipc).unwrap();
     let mut state_out = peers.publisher(&streams::ROBOT_STATE).unwrap();
@@ -63,15 +67,22 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
             })
             .unwrap();
         if k % 30 == 0 {
-            skeleton_out.publish(t, |s| *s = bytemuck::Zeroable::zeroed()).unwrap();
+            skeleton_out
+                .publish(t, |s| *s = bytemuck::Zeroable::zeroed())
+                .unwrap();
         }
     };
     publish_inputs(q, 0);
-    rearm_out.publish(monotonic_ns(), |r| *r = bytemuck::Zeroable::zeroed()).unwrap();
+    rearm_out
+        .publish(monotonic_ns(), |r| *r = bytemuck::Zeroable::zeroed())
+        .unwrap();
 
     reset_violation_count();
     assert_no_alloc(|| drop(std::hint::black_box(Vec::<u8>::with_capacity(8))));
-    assert!(violation_count() > 0, "assert_no_alloc is not active in this build");
+    assert!(
+        violation_count() > 0,
+        "assert_no_alloc is not active in this build"
+    );
     reset_violation_count();
     let mut received = 0;
     for k in 0..10_000 {

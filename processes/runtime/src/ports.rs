@@ -254,7 +254,12 @@ impl<T: Payload> Publisher<T> {
         self.send(0, fill, SendMode::AsIs)
     }
 
-    fn send(&mut self, source_time_ns: u64, fill: impl FnOnce(&mut T), how: SendMode) -> Result<u64, PublishError> {
+    fn send(
+        &mut self,
+        source_time_ns: u64,
+        fill: impl FnOnce(&mut T),
+        how: SendMode,
+    ) -> Result<u64, PublishError> {
         let mut sample = self
             .publisher
             .loan_uninit()

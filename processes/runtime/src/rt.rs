@@ -80,13 +80,19 @@ pub fn pin_to_cpu(cpu: usize) -> Result<(), RtSetupError> {
     let rc = unsafe {
         let mut set: libc::cpu_set_t = core::mem::zeroed();
         if cpu >= 8 * core::mem::size_of::<libc::cpu_set_t>() {
-            return Err(RtSetupError::Affinity { cpu, errno: libc::EINVAL });
+            return Err(RtSetupError::Affinity {
+                cpu,
+                errno: libc::EINVAL,
+            });
         }
         libc::CPU_SET(cpu, &mut set);
         libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
     };
     if rc != 0 {
-        return Err(RtSetupError::Affinity { cpu, errno: errno() });
+        return Err(RtSetupError::Affinity {
+            cpu,
+            errno: errno(),
+        });
     }
     Ok(())
 }

@@ -90,12 +90,17 @@ impl HandTracker {
             return Err(HandRejection::LowConfidence);
         }
         let k = skeleton.joints[c.hand_joint];
-        let b = self.b_t_k.transform_point(&Point3::new(k[0], k[1], k[2])).coords;
+        let b = self
+            .b_t_k
+            .transform_point(&Point3::new(k[0], k[1], k[2]))
+            .coords;
         if (b.y - self.flank_y).abs() > c.max_hand_from_flank_m {
             return Err(HandRejection::AwayFromFlank);
         }
         let on_flank = Vector3::new(b.x, self.flank_y, b.z);
-        let inside = (0..3).all(|i| on_flank[i] >= c.hand_workspace_min[i] && on_flank[i] <= c.hand_workspace_max[i]);
+        let inside = (0..3).all(|i| {
+            on_flank[i] >= c.hand_workspace_min[i] && on_flank[i] <= c.hand_workspace_max[i]
+        });
         if !inside {
             return Err(HandRejection::OutOfWorkspace);
         }
@@ -187,8 +192,14 @@ mod tests {
     #[test]
     fn unrealistic_hands_are_rejected() {
         let mut h = tracker();
-        assert_eq!(h.update(&sample(0, [0.1, -1.5, 0.5], 1)), Err(HandRejection::AwayFromFlank));
-        assert_eq!(h.update(&sample(0, [2.0, -0.7, 0.5], 1)), Err(HandRejection::OutOfWorkspace));
+        assert_eq!(
+            h.update(&sample(0, [0.1, -1.5, 0.5], 1)),
+            Err(HandRejection::AwayFromFlank)
+        );
+        assert_eq!(
+            h.update(&sample(0, [2.0, -0.7, 0.5], 1)),
+            Err(HandRejection::OutOfWorkspace)
+        );
         let mut low = sample(0, [0.1, -0.7, 0.5], 1);
         low.confidence[8] = 0.2;
         assert_eq!(h.update(&low), Err(HandRejection::LowConfidence));
@@ -204,7 +215,10 @@ mod tests {
         h.update(&sample(0, [0.0, -0.7, 0.5], 1)).unwrap();
         h.update(&sample(200, [0.0, -0.7, 0.5], 1)).unwrap();
         // 0.6 m in 33 ms is 18 m/s: a wrong track.
-        assert_eq!(h.update(&sample(233, [0.6, -0.7, 0.5], 1)), Err(HandRejection::Jump));
+        assert_eq!(
+            h.update(&sample(233, [0.6, -0.7, 0.5], 1)),
+            Err(HandRejection::Jump)
+        );
         assert_eq!(h.hand(233_000_000).unwrap().x, 0.0);
         h.update(&sample(266, [0.6, -0.7, 0.5], 2)).unwrap();
         assert_eq!(h.hand(266_000_000), None, "a new user starts unconfirmed");
@@ -219,6 +233,9 @@ mod tests {
             t += 33;
             assert!(t < 1000, "never reacquired");
         }
-        assert!(t as f64 >= 100.0, "reacquired only after the confirmation time, at {t} ms");
+        assert!(
+            t as f64 >= 100.0,
+            "reacquired only after the confirmation time, at {t} ms"
+        );
     }
 }

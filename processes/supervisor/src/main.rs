@@ -3,7 +3,9 @@
 //! within one tick).
 
 use anyhow::{Context, Result};
-use cell_runtime::{cli::CellArgs, clock::monotonic_ns, node::CellNode, rt::PeriodicTimer, signals::Shutdown};
+use cell_runtime::{
+    cli::CellArgs, clock::monotonic_ns, node::CellNode, rt::PeriodicTimer, signals::Shutdown,
+};
 use cell_supervisor::{Supervisor, SupervisorInput};
 use clap::Parser;
 use shared_types::samples::{Mode, TransitionReason};
@@ -18,19 +20,29 @@ struct Args {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt().with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .init();
     let args = Args::parse();
     let shutdown = Shutdown::install()?;
     let (config, ipc) = args.cell.load()?;
     let node = CellNode::create("supervisor", &ipc)?;
     let budget = |spec| config.staleness_budget_ns(spec);
     let mut skeletons = node
-        .latest(&streams::KINECT_SKELETON, budget(streams::KINECT_SKELETON.spec))
+        .latest(
+            &streams::KINECT_SKELETON,
+            budget(streams::KINECT_SKELETON.spec),
+        )
         .context("opening kinect/skeleton")?;
     let mut last_skeleton = None;
     let mut screws = node.latest(&streams::VISION_SCREWS, budget(streams::VISION_SCREWS.spec))?;
-    let mut status = node.latest(&streams::CONTROLLER_STATUS, Some(streams::SUPERVISOR_MODE.spec.period_ns() * 5))?;
-    let mut mode_out = node.publisher(&streams::SUPERVISOR_MODE).context("opening supervisor/mode")?;
+    let mut status = node.latest(
+        &streams::CONTROLLER_STATUS,
+        Some(streams::SUPERVISOR_MODE.spec.period_ns() * 5),
+    )?;
+    let mut mode_out = node
+        .publisher(&streams::SUPERVISOR_MODE)
+        .context("opening supervisor/mode")?;
     let mut supervisor = Supervisor::new(&config, monotonic_ns());
     let mut timer = PeriodicTimer::start(streams::SUPERVISOR_MODE.spec.period_ns());
     cell_runtime::notify::ready();
@@ -41,7 +53,9 @@ fn main() -> Result<()> {
         let screws_fresh = screws.poll(now).is_fresh();
         let status_fresh = status.poll(now).is_fresh();
         // The supervisor ticks at 100 Hz, the Kinect at 30: each new sample is seen once.
-        let new_skeleton = skeletons.sample().filter(|k| Some(k.header) != last_skeleton);
+        let new_skeleton = skeletons
+            .sample()
+            .filter(|k| Some(k.header) != last_skeleton);
         last_skeleton = skeletons.sample().map(|k| k.header);
         let input = SupervisorInput {
             now_ns: now,

@@ -69,7 +69,10 @@ fn target_alive(screws: Option<&ScrewTable>, status: Option<&ControllerStatus>, 
     let Some(t) = screws else { return false };
     let live = t.holes[..t.hole_count as usize].iter().any(|h| {
         h.id as i32 == id
-            && matches!(HoleState::from_wire(h.state), Some(HoleState::Inserted | HoleState::Occluded))
+            && matches!(
+                HoleState::from_wire(h.state),
+                Some(HoleState::Inserted | HoleState::Occluded)
+            )
     });
     live && !tightened(status, id)
 }
@@ -85,7 +88,10 @@ impl ModeMachine {
             transitions: 0,
             since_ns: now_ns,
         };
-        ModeMachine { state, sa_done_error }
+        ModeMachine {
+            state,
+            sa_done_error,
+        }
     }
 
     /// The current state.
@@ -122,19 +128,23 @@ impl ModeMachine {
             Mode::CollaborativeTightening => (s.mode, s.reason, s.target_hole),
             Mode::ScrewApproach if target_alive(cues.screws, cues.status, s.target_hole) => {
                 if self.sa_done(cues.status, s.target_hole) {
-                    (Mode::CollaborativeTightening, TransitionReason::ScrewReached, s.target_hole)
+                    (
+                        Mode::CollaborativeTightening,
+                        TransitionReason::ScrewReached,
+                        s.target_hole,
+                    )
                 } else {
                     (s.mode, s.reason, s.target_hole)
                 }
             }
-            Mode::ScrewApproach => self.from_cues(cues, TransitionReason::ScrewLost),
-            Mode::HandApproach => self.from_cues(cues, TransitionReason::HandLost),
-            Mode::Halt => self.from_cues(cues, s.reason),
+            Mode::ScrewApproach => self.decide_from_cues(cues, TransitionReason::ScrewLost),
+            Mode::HandApproach => self.decide_from_cues(cues, TransitionReason::HandLost),
+            Mode::Halt => self.decide_from_cues(cues, s.reason),
         }
     }
 
     /// Halt or HA: the cues decide; `lost` is the reason when nothing is seen.
-    fn from_cues(&self, cues: &Cues, lost: TransitionReason) -> (Mode, TransitionReason, i32) {
+    fn decide_from_cues(&self, cues: &Cues, lost: TransitionReason) -> (Mode, TransitionReason, i32) {
         if let Some(hole) = screw_target(cues.screws, cues.status) {
             return (Mode::ScrewApproach, TransitionReason::ScrewSeen, hole);
         }
@@ -155,7 +165,9 @@ impl ModeMachine {
     fn sa_done(&self, status: Option<&ControllerStatus>, hole: i32) -> bool {
         status.is_some_and(|s| {
             let norm = s.task_error.iter().map(|e| e * e).sum::<f64>().sqrt();
-            s.mode == Mode::ScrewApproach as u32 && s.target_hole == hole && norm < self.sa_done_error
+            s.mode == Mode::ScrewApproach as u32
+                && s.target_hole == hole
+                && norm < self.sa_done_error
         })
     }
 }
@@ -184,8 +196,17 @@ mod tests {
         s
     }
 
-    fn cues<'a>(hand: bool, screws: Option<&'a ScrewTable>, st: Option<&'a ControllerStatus>) -> Cues<'a> {
-        Cues { hand: hand.then(|| Vector3::new(0.0, -0.6, 0.5)), screws, status: st, now_ns: 0 }
+    fn cues<'a>(
+        hand: bool,
+        screws: Option<&'a ScrewTable>,
+        st: Option<&'a ControllerStatus>,
+    ) -> Cues<'a> {
+        Cues {
+            hand: hand.then(|| Vector3::new(0.0, -0.6, 0.5)),
+            screws,
+            status: st,
+            now_ns: 0,
+        }
     }
 
     #[test]
@@ -194,23 +215,42 @@ mod tests {
         assert!(!m.step(&cues(false, None, None)));
         assert_eq!(m.state().mode, Mode::Halt);
         assert!(m.step(&cues(true, None, None)));
-        assert_eq!((m.state().mode, m.state().reason), (Mode::HandApproach, TransitionReason::HandSeen));
+        assert_eq!(
+            (m.state().mode, m.state().reason),
+            (Mode::HandApproach, TransitionReason::HandSeen)
+        );
         let inserted = table(3, HoleState::Inserted);
         m.step(&cues(true, Some(&inserted), None));
-        assert_eq!((m.state().mode, m.state().target_hole), (Mode::ScrewApproach, 3));
+        assert_eq!(
+            (m.state().mode, m.state().target_hole),
+            (Mode::ScrewApproach, 3)
+        );
         let far = status(Mode::ScrewApproach, 3, 0.05, 0);
         m.step(&cues(false, Some(&inserted), Some(&far)));
         assert_eq!(m.state().mode, Mode::ScrewApproach);
         let occluded = table(3, HoleState::Occluded);
         let near = status(Mode::ScrewApproach, 3, 0.001, 0);
         m.step(&cues(false, Some(&occluded), Some(&near)));
-        assert_eq!((m.state().mode, m.state().reason), (Mode::CollaborativeTightening, TransitionReason::ScrewReached));
+        assert_eq!(
+            (m.state().mode, m.state().reason),
+            (
+                Mode::CollaborativeTightening,
+                TransitionReason::ScrewReached
+            )
+        );
         let tightening = status(Mode::CollaborativeTightening, 3, 0.0, 0);
         m.step(&cues(true, None, Some(&tightening)));
-        assert_eq!(m.state().mode, Mode::CollaborativeTightening, "CT runs open loop");
+        assert_eq!(
+            m.state().mode,
+            Mode::CollaborativeTightening,
+            "CT runs open loop"
+        );
         let done = status(Mode::CollaborativeTightening, 3, 0.0, 1 << 3);
         m.step(&cues(false, Some(&occluded), Some(&done)));
-        assert_eq!((m.state().mode, m.state().reason), (Mode::Halt, TransitionReason::TighteningDone));
+        assert_eq!(
+            (m.state().mode, m.state().reason),
+            (Mode::Halt, TransitionReason::TighteningDone)
+        );
         assert_eq!(m.state().transitions, 4);
     }
 
@@ -229,9 +269,15 @@ mod tests {
         let inserted = table(3, HoleState::Inserted);
         m.step(&cues(false, Some(&inserted), None));
         m.step(&cues(true, None, None));
-        assert_eq!((m.state().mode, m.state().reason), (Mode::HandApproach, TransitionReason::HandSeen));
+        assert_eq!(
+            (m.state().mode, m.state().reason),
+            (Mode::HandApproach, TransitionReason::HandSeen)
+        );
         m.step(&cues(false, None, None));
-        assert_eq!((m.state().mode, m.state().reason), (Mode::Halt, TransitionReason::HandLost));
+        assert_eq!(
+            (m.state().mode, m.state().reason),
+            (Mode::Halt, TransitionReason::HandLost)
+        );
     }
 
     #[test]
@@ -242,6 +288,9 @@ mod tests {
         let mut latched = status(Mode::Halt, -1, 0.0, 0);
         latched.halt_latched = 1;
         m.step(&cues(true, Some(&inserted), Some(&latched)));
-        assert_eq!((m.state().mode, m.state().reason), (Mode::Halt, TransitionReason::ControllerHalted));
+        assert_eq!(
+            (m.state().mode, m.state().reason),
+            (Mode::Halt, TransitionReason::ControllerHalted)
+        );
     }
 }

@@ -5,7 +5,9 @@ use anyhow::Result;
 
 /// Arguments of `cell bench control`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell bench control --json\n  cell bench control --iterations 300000")]
+#[command(
+    after_help = "Example:\n  cell bench control --json\n  cell bench control --iterations 300000"
+)]
 pub struct BenchControlArgs {
     /// Print one JSON line instead of a table.
     #[arg(long)]

@@ -26,7 +26,9 @@ const PRESS_M: f64 = 0.001;
 
 /// Arguments of `cell calibrate`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell calibrate --scenario deploy/scenarios/calibration_error.toml --out calibrated.toml\n  cell run --scenario deploy/scenarios/calibration_error.toml --config calibrated.toml")]
+#[command(
+    after_help = "Example:\n  cell calibrate --scenario deploy/scenarios/calibration_error.toml --out calibrated.toml\n  cell run --scenario deploy/scenarios/calibration_error.toml --config calibrated.toml"
+)]
 pub struct CalibrateArgs {
     #[command(flatten)]
     cell: CellArgs,
@@ -61,7 +63,10 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         state.poll(now);
         truth.poll(now);
         screws.poll(now);
-        let in_ct = session.observer.last_status.filter(|s| s.mode == Mode::CollaborativeTightening as u32);
+        let in_ct = session
+            .observer
+            .last_status
+            .filter(|s| s.mode == Mode::CollaborativeTightening as u32);
         if let (Some(status), Some(s)) = (in_ct, state.sample()) {
             break Ok((status.target_hole, s.q));
         }
@@ -75,12 +80,19 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         Ok(v) => v,
         Err(reason) => bail!("calibration failed: {reason}"),
     };
-    let truth = truth.sample().context("no world/truth: calibrate needs the simulated cell")?;
+    let truth = truth
+        .sample()
+        .context("no world/truth: calibrate needs the simulated cell")?;
     // Vision numbers holes its own way: the taught screw is the true hole nearest to where
     // vision placed the SA target.
     let table = screws.sample().context("no vision/screws")?;
-    let seen = table.holes[..table.hole_count as usize].iter().find(|h| h.id as i32 == hole);
-    let seen = Vector3::from(seen.context("the SA target is not in the hole table")?.base_position);
+    let seen = table.holes[..table.hole_count as usize]
+        .iter()
+        .find(|h| h.id as i32 == hole);
+    let seen = Vector3::from(
+        seen.context("the SA target is not in the hole table")?
+            .base_position,
+    );
     let nearest = truth.holes[..truth.hole_count as usize]
         .iter()
         .min_by(|a, b| {
@@ -113,12 +125,18 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
 
 /// The flange translation, in the SA-end flange frame, that seats the tool tip `PRESS_M` past
 /// the true screw tip with the SA-end orientation kept (CT translates only, eq. 26).
-fn taught_approach(config: &CellConfig, scenario: &Scenario, q_sa: &[f64; 7], hole: &Vector3<f64>) -> Vector3<f64> {
+fn taught_approach(
+    config: &CellConfig,
+    scenario: &Scenario,
+    q_sa: &[f64; 7],
+    hole: &Vector3<f64>,
+) -> Vector3<f64> {
     let b_t_e = link_frames(&JointVector::from(*q_sa)).flange();
     let towards_robot = Vector3::from(scenario.flank.normal_towards_robot());
     let tip = hole + towards_robot * scenario.flank.screw_protrusion_m;
     let seated_tip = tip - towards_robot * PRESS_M;
     let e_p_tool = Vector3::from(config.calibration.tool_in_flange.translation);
     let flange_target = seated_tip - b_t_e.rotation * e_p_tool;
-    b_t_e.rotation.inverse() * (Point3::from(flange_target) - Point3::from(b_t_e.translation.vector))
+    b_t_e.rotation.inverse()
+        * (Point3::from(flange_target) - Point3::from(b_t_e.translation.vector))
 }

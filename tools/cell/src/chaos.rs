@@ -17,7 +17,9 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shared_types::config::CellConfig;
 use shared_types::robot::{link_frames, JointVector};
-use shared_types::samples::{command_flags, ControllerStatus, HaltReason, Mode, RobotCommand, RobotState};
+use shared_types::samples::{
+    command_flags, ControllerStatus, HaltReason, Mode, RobotCommand, RobotState,
+};
 use shared_types::streams::{self, StreamSpec};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,7 +28,9 @@ use std::time::Duration;
 
 /// Arguments of `cell chaos`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Examples:\n  cell chaos --faults 20 --out out/chaos\n  cell chaos --faults 1000 --seed 7 --out /var/lib/robotcell/chaos   # nightly")]
+#[command(
+    after_help = "Examples:\n  cell chaos --faults 20 --out out/chaos\n  cell chaos --faults 1000 --seed 7 --out /var/lib/robotcell/chaos   # nightly"
+)]
 pub struct ChaosArgs {
     #[command(flatten)]
     cell: CellArgs,
@@ -77,7 +81,8 @@ struct Fault {
 
 /// The faults that are critical in `mode`.
 fn candidates(mode: Option<Mode>) -> Vec<Fault> {
-    let mut targets: Vec<(&'static str, &'static StreamSpec)> = vec![("supervisor", streams::SUPERVISOR_MODE.spec)];
+    let mut targets: Vec<(&'static str, &'static StreamSpec)> =
+        vec![("supervisor", streams::SUPERVISOR_MODE.spec)];
     match mode {
         Some(Mode::ScrewApproach) => {
             targets.push(("camera", streams::VISION_SCREWS.spec));
@@ -89,11 +94,19 @@ fn candidates(mode: Option<Mode>) -> Vec<Fault> {
     let mut faults = Vec::new();
     for (target, stream) in targets {
         for kind in [Kind::Kill, Kind::Freeze, Kind::Starve] {
-            faults.push(Fault { kind, target, stream });
+            faults.push(Fault {
+                kind,
+                target,
+                stream,
+            });
         }
     }
     for kind in [Kind::FrozenPublisher, Kind::Nan] {
-        faults.push(Fault { kind, target: "supervisor", stream: streams::SUPERVISOR_MODE.spec });
+        faults.push(Fault {
+            kind,
+            target: "supervisor",
+            stream: streams::SUPERVISOR_MODE.spec,
+        });
     }
     faults
 }
@@ -160,7 +173,10 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
     for i in 0..args.faults {
         let gap = rng.random_range(args.gap_s / 2.0..=args.gap_s.max(0.1));
         idle(&mut session, &mut probe, gap)?;
-        let mode = session.observer.last_status.and_then(|s| Mode::from_wire(s.mode));
+        let mode = session
+            .observer
+            .last_status
+            .and_then(|s| Mode::from_wire(s.mode));
         let options = candidates(mode);
         let fault = options[rng.random_range(0..options.len())];
         let record = inject_and_measure(&mut session, &mut probe, &config, fault, mode)?;
@@ -172,15 +188,24 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
             record.target,
             record.mode,
             record.detect_ms.map_or("-".into(), |v| format!("{v:.1}")),
-            record.standstill_ms.map_or("-".into(), |v| format!("{v:.0}")),
-            if record.halted_in_budget && record.recovered { "ok" } else { "FAILED" }
+            record
+                .standstill_ms
+                .map_or("-".into(), |v| format!("{v:.0}")),
+            if record.halted_in_budget && record.recovered {
+                "ok"
+            } else {
+                "FAILED"
+            }
         );
         records.push(record);
     }
     session.stop("campaign done");
     let report = report(&scenario.scenario.name, args.seed, records);
     std::fs::create_dir_all(&args.out)?;
-    std::fs::write(args.out.join("chaos.json"), serde_json::to_string_pretty(&report)? + "\n")?;
+    std::fs::write(
+        args.out.join("chaos.json"),
+        serde_json::to_string_pretty(&report)? + "\n",
+    )?;
     crate::chaos_plot::histogram(&args.out.join("chaos.png"), &report_times(&report))?;
     println!(
         "{} faults: {} halted in budget, {} recovered, detect p50 {:.1} ms p99 {:.1} ms max {:.1} ms, standstill max {:.0} ms, travel max {:.1} mm, {} collisions, {} limit violations; {}",
@@ -231,7 +256,10 @@ fn report(scenario: &str, seed: u64, records: Vec<Record>) -> Report {
         detect_ms_max: quantile(&detect, 1.0),
         standstill_ms_p99: quantile(&still, 0.99),
         standstill_ms_max: quantile(&still, 1.0),
-        travel_after_fault_mm_max: records.iter().map(|r| r.travel_after_fault_mm).fold(0.0, f64::max),
+        travel_after_fault_mm_max: records
+            .iter()
+            .map(|r| r.travel_after_fault_mm)
+            .fold(0.0, f64::max),
         collisions: records.iter().map(|r| r.collisions).sum(),
         limit_violations: records.iter().map(|r| r.limit_violations).sum(),
         recovered: records.iter().filter(|r| r.recovered).count(),
@@ -248,8 +276,15 @@ fn step(session: &mut Session) -> Result<()> {
 
 fn wait_armed(session: &mut Session, timeout_s: f64) -> Result<()> {
     let deadline = monotonic_ns() + (timeout_s * 1e9) as u64;
-    while session.observer.last_status.is_none_or(|s| s.halt_latched == 1) {
-        anyhow::ensure!(monotonic_ns() < deadline, "still latched after {timeout_s} s");
+    while session
+        .observer
+        .last_status
+        .is_none_or(|s| s.halt_latched == 1)
+    {
+        anyhow::ensure!(
+            monotonic_ns() < deadline,
+            "still latched after {timeout_s} s"
+        );
         step(session)?;
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -270,7 +305,10 @@ fn idle(session: &mut Session, probe: &mut Probe, seconds: f64) -> Result<()> {
 
 fn tool_tip(config: &CellConfig, q: &[f64; 7]) -> nalgebra::Point3<f64> {
     let e_t_tool = config.calibration.tool_in_flange.to_pose();
-    (link_frames(&JointVector::from(*q)).flange() * e_t_tool).translation.vector.into()
+    (link_frames(&JointVector::from(*q)).flange() * e_t_tool)
+        .translation
+        .vector
+        .into()
 }
 
 /// The detection bound of a fault on `stream`: its budget, plus one period of the stream (its
@@ -298,7 +336,10 @@ struct Injection {
 
 fn tasks_of(pid: i32) -> Vec<i32> {
     std::fs::read_dir(format!("/proc/{pid}/task"))
-        .map(|d| d.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok()).collect())
+        .map(|d| {
+            d.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+                .collect()
+        })
         .unwrap_or_default()
 }
 
@@ -319,17 +360,33 @@ fn set_policy(tid: i32, policy: libc::c_int, cpu: Option<usize>) {
 }
 
 impl Injection {
-    fn apply(session: &Session, fault: Fault, mode_sample: Option<shared_types::samples::SupervisorMode>) -> Result<Injection> {
-        let mut inj = Injection { fault, pid: None, hog: None, rogue: None, frozen: None };
+    fn apply(
+        session: &Session,
+        fault: Fault,
+        mode_sample: Option<shared_types::samples::SupervisorMode>,
+    ) -> Result<Injection> {
+        let mut inj = Injection {
+            fault,
+            pid: None,
+            hog: None,
+            rogue: None,
+            frozen: None,
+        };
         match fault.kind {
             Kind::Kill | Kind::Freeze | Kind::Starve => {
-                let pid = session.pid_of(fault.target).with_context(|| format!("{} is not running", fault.target))?;
+                let pid = session
+                    .pid_of(fault.target)
+                    .with_context(|| format!("{} is not running", fault.target))?;
                 inj.pid = Some(pid);
                 match fault.kind {
                     // SAFETY: signalling a process this campaign's launcher started.
-                    Kind::Kill => unsafe { libc::kill(pid, libc::SIGKILL); },
+                    Kind::Kill => unsafe {
+                        libc::kill(pid, libc::SIGKILL);
+                    },
                     // SAFETY: as above.
-                    Kind::Freeze => unsafe { libc::kill(pid, libc::SIGSTOP); },
+                    Kind::Freeze => unsafe {
+                        libc::kill(pid, libc::SIGSTOP);
+                    },
                     _ => inj.starve(pid),
                 }
             }
@@ -398,7 +455,13 @@ struct Seen {
     travel_m: f64,
 }
 
-fn watch(session: &mut Session, probe: &mut Probe, inj: &mut Injection, t_fault: u64, config: &CellConfig) -> Result<Seen> {
+fn watch(
+    session: &mut Session,
+    probe: &mut Probe,
+    inj: &mut Injection,
+    t_fault: u64,
+    config: &CellConfig,
+) -> Result<Seen> {
     let mut seen = Seen::default();
     let mut last_tip = probe.state.sample().map(|s| tool_tip(config, &s.q));
     let deadline = t_fault + DETECT_TIMEOUT_NS;
@@ -413,7 +476,10 @@ fn watch(session: &mut Session, probe: &mut Probe, inj: &mut Injection, t_fault:
             }
         });
         probe.commands.drain(now, |c| {
-            if seen.halt_cmd.is_none() && c.flags & command_flags::FAULT_HALT != 0 && c.header.source_time_ns >= t_fault {
+            if seen.halt_cmd.is_none()
+                && c.flags & command_flags::FAULT_HALT != 0
+                && c.header.source_time_ns >= t_fault
+            {
                 seen.halt_cmd = Some(c.header.source_time_ns);
             }
         });
@@ -447,7 +513,11 @@ fn rearm(session: &mut Session, probe: &mut Probe, timeout_s: f64) -> Result<boo
         let now = monotonic_ns();
         probe.commands.drain(now, |_| {});
         probe.status.drain(now, |_| {});
-        if session.observer.last_status.is_some_and(|s| s.halt_latched == 0) {
+        if session
+            .observer
+            .last_status
+            .is_some_and(|s| s.halt_latched == 0)
+        {
             return Ok(true);
         }
         if now >= next {
@@ -462,7 +532,13 @@ fn rearm(session: &mut Session, probe: &mut Probe, timeout_s: f64) -> Result<boo
     Ok(false)
 }
 
-fn inject_and_measure(session: &mut Session, probe: &mut Probe, config: &CellConfig, fault: Fault, mode: Option<Mode>) -> Result<Record> {
+fn inject_and_measure(
+    session: &mut Session,
+    probe: &mut Probe,
+    config: &CellConfig,
+    fault: Fault,
+    mode: Option<Mode>,
+) -> Result<Record> {
     let mut mode_reader = session.node.latest(&streams::SUPERVISOR_MODE, None)?;
     std::thread::sleep(Duration::from_millis(20));
     mode_reader.poll(monotonic_ns());
@@ -474,7 +550,10 @@ fn inject_and_measure(session: &mut Session, probe: &mut Probe, config: &CellCon
     drop(mode_reader);
     let seen = watch(session, probe, &mut inj, t_fault, config)?;
     inj.undo();
-    let limit_violations = probe.state.sample().map_or(0, |s| s.fault_events.saturating_sub(before)) as u64;
+    let limit_violations = probe
+        .state
+        .sample()
+        .map_or(0, |s| s.fault_events.saturating_sub(before)) as u64;
     let recovered = rearm(session, probe, 60.0)?;
     let t = |ns: u64| ns.saturating_sub(session.t0_ns()) as f64 / 1e9;
     let ms = |a: u64, b: u64| (b.saturating_sub(a)) as f64 / 1e6;
@@ -490,7 +569,10 @@ fn inject_and_measure(session: &mut Session, probe: &mut Probe, config: &CellCon
         detect_ms: seen.detect.map(|(d, _)| ms(t_fault, d)),
         standstill_ms: seen.detect.zip(seen.still).map(|((d, _), s)| ms(d, s)),
         budget_ms: bound as f64 / 1e6,
-        halt_reason: seen.detect.and_then(|(_, r)| HaltReason::from_wire(r)).map_or("none".into(), |r| format!("{r:?}")),
+        halt_reason: seen
+            .detect
+            .and_then(|(_, r)| HaltReason::from_wire(r))
+            .map_or("none".into(), |r| format!("{r:?}")),
         halted_in_budget: seen.detect.is_some_and(|(d, _)| d - t_fault <= bound),
         travel_after_fault_mm: seen.travel_m * 1e3,
         collisions: session.observer.collisions - collisions_before,

@@ -4,7 +4,12 @@ use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 use std::path::Path;
 
-fn panel(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, title: &str, values: &[f64], color: RGBColor) -> Result<()> {
+fn panel(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    title: &str,
+    values: &[f64],
+    color: RGBColor,
+) -> Result<()> {
     let max = values.iter().copied().fold(1.0, f64::max) * 1.05;
     let bins = 30usize;
     let width = max / bins as f64;
@@ -20,7 +25,12 @@ fn panel(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, title: &str,
         .y_label_area_size(44)
         .build_cartesian_2d(0.0..max, 0u32..top + 1)
         .map_err(|e| anyhow!("{e}"))?;
-    chart.configure_mesh().x_desc("ms").y_desc("faults").draw().map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("ms")
+        .y_desc("faults")
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
     chart
         .draw_series(counts.iter().enumerate().map(|(i, &c)| {
             let x0 = i as f64 * width;
@@ -35,14 +45,19 @@ pub fn histogram(path: &Path, (detect, still): &(Vec<f64>, Vec<f64>)) -> Result<
     static FONT: std::sync::Once = std::sync::Once::new();
     FONT.call_once(|| {
         // DejaVu Sans from the `dejavu` crate: no system fonts needed.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
     });
     let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let (left, right) = root.split_horizontally(600);
     panel(&left, "fault -> detection (ms)", detect, RED)?;
     panel(&right, "detection -> standstill (ms)", still, BLUE)?;
-    root.present().map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     Ok(())
 }
 

@@ -29,7 +29,11 @@ fn check_file(file: &std::path::Path) -> Result<String, cell_runtime::config::Co
     let text = std::fs::read_to_string(file).unwrap_or_default();
     if is_scenario(&text) {
         let s: Scenario = cell_runtime::config::load(file)?;
-        Ok(format!("scenario {:?}, {} screws", s.scenario.name, s.operator.insertions.len()))
+        Ok(format!(
+            "scenario {:?}, {} screws",
+            s.scenario.name,
+            s.operator.insertions.len()
+        ))
     } else {
         let c: CellConfig = cell_runtime::config::load(file)?;
         Ok(format!("cell {:?}", c.cell.name))

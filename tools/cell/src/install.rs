@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 
 /// Arguments of `cell install`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell install --root pkg/ && systemd-analyze verify --root=pkg/ pkg/usr/lib/systemd/system/robotcell*")]
+#[command(
+    after_help = "Example:\n  cell install --root pkg/ && systemd-analyze verify --root=pkg/ pkg/usr/lib/systemd/system/robotcell*"
+)]
 pub struct InstallArgs {
     /// The root folder to fill (created if missing).
     #[arg(long)]
@@ -22,7 +24,10 @@ pub struct InstallArgs {
 
 macro_rules! deploy_file {
     ($path:literal) => {
-        ($path, include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/", $path)))
+        (
+            $path,
+            include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/", $path)),
+        )
     };
 }
 
@@ -77,18 +82,33 @@ pub fn run(args: InstallArgs) -> Result<i32> {
     std::fs::create_dir_all(&bin)?;
     for name in BINARIES {
         let from = dir.join(name);
-        std::fs::copy(&from, bin.join(name))
-            .with_context(|| format!("copying {} (build it first: cargo build --release --workspace)", from.display()))?;
+        std::fs::copy(&from, bin.join(name)).with_context(|| {
+            format!(
+                "copying {} (build it first: cargo build --release --workspace)",
+                from.display()
+            )
+        })?;
     }
     for (path, text) in UNITS {
-        let name = Path::new(path).file_name().expect("units have names").to_string_lossy();
+        let name = Path::new(path)
+            .file_name()
+            .expect("units have names")
+            .to_string_lossy();
         write(root, &format!("usr/lib/systemd/system/{name}"), text)?;
     }
     write(root, "usr/lib/tmpfiles.d/robotcell.conf", TMPFILES.1)?;
     write(root, "usr/lib/sysusers.d/robotcell.conf", SYSUSERS.1)?;
     write(root, "etc/robotcell/environment", ENVIRONMENT.1)?;
-    write(root, "etc/robotcell/cell.toml", &read_or(&args.config, CONFIG.1)?)?;
-    write(root, "etc/robotcell/scenario.toml", &read_or(&args.scenario, SCENARIO.1)?)?;
+    write(
+        root,
+        "etc/robotcell/cell.toml",
+        &read_or(&args.config, CONFIG.1)?,
+    )?;
+    write(
+        root,
+        "etc/robotcell/scenario.toml",
+        &read_or(&args.scenario, SCENARIO.1)?,
+    )?;
     println!("installed the cell under {}", root.display());
     Ok(0)
 }

@@ -12,7 +12,9 @@ use std::time::Duration;
 
 /// Arguments of `cell rearm`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell rearm --config deploy/config/cell.toml\n  cell rearm --iox-root /run/robotcell/iox/ --timeout 2")]
+#[command(
+    after_help = "Example:\n  cell rearm --config deploy/config/cell.toml\n  cell rearm --iox-root /run/robotcell/iox/ --timeout 2"
+)]
 pub struct RearmArgs {
     #[command(flatten)]
     cell: CellArgs,
@@ -25,8 +27,12 @@ pub struct RearmArgs {
 pub fn run(args: RearmArgs) -> Result<i32> {
     let (_, ipc) = args.cell.load()?;
     let node = CellNode::create(&format!("rearm-{}", std::process::id()), &ipc)?;
-    let mut status = node.latest(&streams::CONTROLLER_STATUS, None).context("opening controller/status")?;
-    let mut request = node.publisher(&streams::OPERATOR_REARM).context("opening operator/rearm")?;
+    let mut status = node
+        .latest(&streams::CONTROLLER_STATUS, None)
+        .context("opening controller/status")?;
+    let mut request = node
+        .publisher(&streams::OPERATOR_REARM)
+        .context("opening operator/rearm")?;
     let deadline = monotonic_ns() + (args.timeout.max(0.1) * 1e9) as u64;
     let sent = monotonic_ns();
     request.publish(sent, |r| {
@@ -46,8 +52,13 @@ pub fn run(args: RearmArgs) -> Result<i32> {
         std::thread::sleep(Duration::from_millis(10));
     }
     match last {
-        Some(reason) => eprintln!("cell: re-arm refused: the controller stays halted ({reason:?}); fix that input first"),
-        None => eprintln!("cell: no controller/status within {} s: is the controller running?", args.timeout),
+        Some(reason) => eprintln!(
+            "cell: re-arm refused: the controller stays halted ({reason:?}); fix that input first"
+        ),
+        None => eprintln!(
+            "cell: no controller/status within {} s: is the controller running?",
+            args.timeout
+        ),
     }
     Ok(1)
 }

@@ -8,7 +8,9 @@ use std::path::PathBuf;
 
 /// Arguments of `cell render`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell render --scenario deploy/scenarios/dim_light.toml --q 0.8,0.6,0.4,-1.4,0.2,0.9,0 --inserted 1,2 --out frame.png")]
+#[command(
+    after_help = "Example:\n  cell render --scenario deploy/scenarios/dim_light.toml --q 0.8,0.6,0.4,-1.4,0.2,0.9,0 --inserted 1,2 --out frame.png"
+)]
 pub struct RenderArgs {
     /// The scenario (true intrinsics, E_T_C, flank, lighting, noise).
     #[arg(long)]
@@ -44,12 +46,23 @@ pub fn run(args: RenderArgs) -> Result<i32> {
     let scenario: Scenario = cell_runtime::config::load(&args.scenario)?;
     let config: CellConfig = cell_runtime::config::load(&args.config)?;
     let q: [f64; 7] = match args.q {
-        Some(q) => q.try_into().map_err(|_| anyhow::anyhow!("--q needs exactly 7 values"))?,
+        Some(q) => q
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("--q needs exactly 7 values"))?,
         None => scenario.robot.start_q,
     };
-    anyhow::ensure!(q.iter().all(|v| v.is_finite()), "--q has a value that is not a finite number");
-    cell_camera::tools::render_to_file(&scenario, &config.calibration.tool_in_flange, &q, &args.inserted, &args.out)
-        .with_context(|| format!("rendering {}", args.out.display()))?;
+    anyhow::ensure!(
+        q.iter().all(|v| v.is_finite()),
+        "--q has a value that is not a finite number"
+    );
+    cell_camera::tools::render_to_file(
+        &scenario,
+        &config.calibration.tool_in_flange,
+        &q,
+        &args.inserted,
+        &args.out,
+    )
+    .with_context(|| format!("rendering {}", args.out.display()))?;
     println!("wrote {}", args.out.display());
     Ok(0)
 }
@@ -59,9 +72,15 @@ pub fn bench(args: BenchRenderArgs) -> Result<i32> {
     anyhow::ensure!(args.frames >= 10, "--frames must be at least 10");
     let r = cell_camera::tools::bench_render(args.frames);
     if args.json {
-        println!("{}", serde_json::json!({"frames": r.frames, "frame_ms_p50": r.frame_ms_p50, "frame_ms_p99": r.frame_ms_p99}));
+        println!(
+            "{}",
+            serde_json::json!({"frames": r.frames, "frame_ms_p50": r.frame_ms_p50, "frame_ms_p99": r.frame_ms_p99})
+        );
     } else {
-        println!("render: p50 {:.2} ms, p99 {:.2} ms over {} frames (goal <= 10 ms)", r.frame_ms_p50, r.frame_ms_p99, r.frames);
+        println!(
+            "render: p50 {:.2} ms, p99 {:.2} ms over {} frames (goal <= 10 ms)",
+            r.frame_ms_p50, r.frame_ms_p99, r.frames
+        );
     }
     Ok(0)
 }

@@ -8,7 +8,9 @@ use std::path::PathBuf;
 
 /// Arguments of `cell eval vision`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  cell eval vision --json\n  cell eval vision --frames-per-scene 200 deploy/scenarios/*.toml")]
+#[command(
+    after_help = "Example:\n  cell eval vision --json\n  cell eval vision --frames-per-scene 200 deploy/scenarios/*.toml"
+)]
 pub struct EvalVisionArgs {
     /// Print one JSON line.
     #[arg(long)]
@@ -40,7 +42,11 @@ pub struct BenchVisionArgs {
 
 fn shipped_scenarios() -> Vec<PathBuf> {
     let mut files: Vec<PathBuf> = std::fs::read_dir("deploy/scenarios")
-        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect())
+        .map(|d| {
+            d.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+                .collect()
+        })
         .unwrap_or_default();
     files.sort();
     files
@@ -49,16 +55,26 @@ fn shipped_scenarios() -> Vec<PathBuf> {
 /// Runs the evaluation; exit code 1 if a goal is missed.
 pub fn eval(args: EvalVisionArgs) -> Result<i32> {
     let config: CellConfig = cell_runtime::config::load(&args.config)?;
-    let files = if args.scenarios.is_empty() { shipped_scenarios() } else { args.scenarios };
+    let files = if args.scenarios.is_empty() {
+        shipped_scenarios()
+    } else {
+        args.scenarios
+    };
     let mut scenarios = Vec::new();
     for path in files {
         let s: Scenario = cell_runtime::config::load(&path)?;
         scenarios.push((path.display().to_string(), s));
     }
-    let options = cell_screw_vision::EvalOptions { frames_per_scene: args.frames_per_scene, scenarios };
+    let options = cell_screw_vision::EvalOptions {
+        frames_per_scene: args.frames_per_scene,
+        scenarios,
+    };
     let e = cell_screw_vision::eval_vision(&config, &options, &mut |p| {
         if p.frames_done % 30 == 0 || p.frames_done == p.frames_total {
-            eprintln!("eval vision: {} {}/{}", p.scene, p.frames_done, p.frames_total);
+            eprintln!(
+                "eval vision: {} {}/{}",
+                p.scene, p.frames_done, p.frames_total
+            );
         }
     })?;
     if args.json {
@@ -79,7 +95,10 @@ pub fn bench(args: BenchVisionArgs) -> Result<i32> {
     let config: CellConfig = cell_runtime::config::load(&args.config)?;
     let b = cell_screw_vision::bench_vision(&config, args.frames)?;
     if args.json {
-        println!("{}", serde_json::json!({"frames": b.frames, "frame_ms_p50": b.frame_ms_p50, "frame_ms_p99": b.frame_ms_p99}));
+        println!(
+            "{}",
+            serde_json::json!({"frames": b.frames, "frame_ms_p50": b.frame_ms_p50, "frame_ms_p99": b.frame_ms_p99})
+        );
     } else {
         println!("screw vision: p50 {:.2} ms, p99 {:.2} ms per 1024x768 frame on one core (goal p50 <= 2 ms; the paper: 150 ms)", b.frame_ms_p50, b.frame_ms_p99);
     }

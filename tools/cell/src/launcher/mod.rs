@@ -17,12 +17,12 @@ use cell_runtime::node::{CellNode, IpcSettings};
 use cell_runtime::ports::Publisher;
 use cell_runtime::signals::Shutdown;
 use observe::Observer;
+use policy::{on_exit, ExitAction, StartHistory};
 use shared_types::config::CellConfig;
+use shared_types::config::{LauncherConfig, ProcessConfig};
 use shared_types::samples::{HaltReason, RearmRequest};
 use shared_types::scenario::Scenario;
 use shared_types::streams;
-use policy::{on_exit, ExitAction, StartHistory};
-use shared_types::config::{LauncherConfig, ProcessConfig};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
@@ -30,7 +30,9 @@ use std::time::Duration;
 
 /// Arguments of `cell run`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Examples:\n  cell run                       # the paper's experiment, three_screws.toml\n  cell run --scenario deploy/scenarios/dim_light.toml --out out/dim\n  cell run --config calibrated.toml --scenario deploy/scenarios/calibration_error.toml")]
+#[command(
+    after_help = "Examples:\n  cell run                       # the paper's experiment, three_screws.toml\n  cell run --scenario deploy/scenarios/dim_light.toml --out out/dim\n  cell run --config calibrated.toml --scenario deploy/scenarios/calibration_error.toml"
+)]
 pub struct RunArgs {
     #[command(flatten)]
     cell: CellArgs,
@@ -118,14 +120,25 @@ impl Session {
             t0_ns,
             failed: false,
         };
-        launcher.say(&format!("cell {:?}: iceoryx2 root {} prefix {}", config.cell.name, ipc.root_path, ipc.prefix));
+        launcher.say(&format!(
+            "cell {:?}: iceoryx2 root {} prefix {}",
+            config.cell.name, ipc.root_path, ipc.prefix
+        ));
         let node = CellNode::create(&format!("cell-run-{}", std::process::id()), ipc)?;
         let observer = Observer::new(&node, t0_ns).context("observing the cell")?;
-        let arm = arm.then(|| node.publisher(&streams::OPERATOR_REARM)).transpose()?;
+        let arm = arm
+            .then(|| node.publisher(&streams::OPERATOR_REARM))
+            .transpose()?;
         for i in 0..launcher.processes.len() {
             launcher.start(i)?;
         }
-        Ok(Session { launcher, node, observer, arm, last_arm_ns: 0 })
+        Ok(Session {
+            launcher,
+            node,
+            observer,
+            arm,
+            last_arm_ns: 0,
+        })
     }
 
     /// When the session started [ns].
@@ -155,10 +168,19 @@ impl Session {
     /// The operator's start: re-arm requests until the controller leaves `AwaitingRearm`
     /// once. Never again after that: a later latch needs `cell rearm`.
     fn arm_at_start_up(&mut self, now: u64) -> Result<()> {
-        let Some(publisher) = self.arm.as_mut() else { return Ok(()) };
-        match self.observer.last_status.map(|s| (s.halt_latched, s.halt_reason)) {
+        let Some(publisher) = self.arm.as_mut() else {
+            return Ok(());
+        };
+        match self
+            .observer
+            .last_status
+            .map(|s| (s.halt_latched, s.halt_reason))
+        {
             Some((0, _)) => self.arm = None,
-            Some((1, r)) if r == HaltReason::AwaitingRearm as u32 && now >= self.last_arm_ns + ARM_RETRY_NS => {
+            Some((1, r))
+                if r == HaltReason::AwaitingRearm as u32
+                    && now >= self.last_arm_ns + ARM_RETRY_NS =>
+            {
                 self.last_arm_ns = now;
                 publisher.publish(now, |r| {
                     r.requester_pid = std::process::id();
@@ -175,12 +197,17 @@ impl Session {
         self.say(&format!("stopping the cell: {reason}"));
         self.launcher.stop_all();
         let launcher = &self.launcher;
-        self.observer.poll(monotonic_ns(), &mut |line| launcher.say(&line));
+        self.observer
+            .poll(monotonic_ns(), &mut |line| launcher.say(&line));
     }
 
     /// The pid of a running process of the cell, by its `[[launcher.process]]` name.
     pub fn pid_of(&self, name: &str) -> Option<i32> {
-        let p = self.launcher.processes.iter().find(|p| p.spec.name == name)?;
+        let p = self
+            .launcher
+            .processes
+            .iter()
+            .find(|p| p.spec.name == name)?;
         p.child.as_ref().map(|c| c.id() as i32)
     }
 
@@ -195,7 +222,13 @@ fn tap_process(file: &Path) -> ProcessConfig {
     ProcessConfig {
         name: "tap".into(),
         binary: "cell".into(),
-        args: vec!["tap".into(), "--out".into(), file.display().to_string(), "--progress-s".into(), "0".into()],
+        args: vec![
+            "tap".into(),
+            "--out".into(),
+            file.display().to_string(),
+            "--progress-s".into(),
+            "0".into(),
+        ],
         role: shared_types::config::ProcessRole::Tool,
         takes_scenario: false,
     }
@@ -212,15 +245,29 @@ pub fn run(args: RunArgs) -> Result<i32> {
         false => None,
     };
     let out = match &scenario {
-        Some(s) => args.out.clone().unwrap_or_else(|| PathBuf::from("out").join(&s.scenario.name)),
+        Some(s) => args
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("out").join(&s.scenario.name)),
         None => args.out.clone().unwrap_or_else(|| PathBuf::from("out")),
     };
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let mcap = (!args.no_tap).then(|| std::path::absolute(out.join("cell.mcap"))).transpose()?;
-    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, !args.no_arm, mcap.as_deref())?;
+    let mcap = (!args.no_tap)
+        .then(|| std::path::absolute(out.join("cell.mcap")))
+        .transpose()?;
+    let mut session = Session::start(
+        &args.cell.config,
+        &config,
+        &ipc,
+        &args.scenario,
+        !args.no_arm,
+        mcap.as_deref(),
+    )?;
     let t0_ns = session.t0_ns();
     let screws = scenario.as_ref().map_or(0, |s| s.operator.insertions.len());
-    let timeout_s = args.duration.or(scenario.as_ref().map(|s| s.scenario.timeout_s));
+    let timeout_s = args
+        .duration
+        .or(scenario.as_ref().map(|s| s.scenario.timeout_s));
     let end_ns = timeout_s.map(|s| t0_ns + (s * 1e9) as u64);
     let mut done_at: Option<u64> = None;
     let reason = loop {
@@ -245,13 +292,24 @@ pub fn run(args: RunArgs) -> Result<i32> {
     session.stop(&reason);
     if let Some(mcap) = &mcap {
         match cell_recorder::plot_figure3(mcap, &out.join("figure3.png")) {
-            Ok(_) => session.say(&format!("recorded {}; Fig. 3 in {}", mcap.display(), out.join("figure3.png").display())),
+            Ok(_) => session.say(&format!(
+                "recorded {}; Fig. 3 in {}",
+                mcap.display(),
+                out.join("figure3.png").display()
+            )),
             Err(e) => session.say(&format!("no figure: {e}")),
         }
     }
-    let Some(scenario) = scenario else { return Ok(if session.failed() { 1 } else { 0 }) };
+    let Some(scenario) = scenario else {
+        return Ok(if session.failed() { 1 } else { 0 });
+    };
     let duration_s = (monotonic_ns() - t0_ns) as f64 / 1e9;
-    let summary = summary::Summary::new(&scenario.scenario.name, screws, &session.observer, duration_s);
+    let summary = summary::Summary::new(
+        &scenario.scenario.name,
+        screws,
+        &session.observer,
+        duration_s,
+    );
     summary.write(&out)?;
     session.say(&format!(
         "{} of {} screws touched, {} collisions, {} fault halts, offsets {:?} mm; summary in {}",
@@ -262,7 +320,11 @@ pub fn run(args: RunArgs) -> Result<i32> {
         summary.final_offsets_mm,
         out.join("summary.json").display()
     ));
-    Ok(if summary.success() && !session.failed() { 0 } else { 1 })
+    Ok(if summary.success() && !session.failed() {
+        0
+    } else {
+        1
+    })
 }
 
 fn binary_dir() -> Result<PathBuf> {

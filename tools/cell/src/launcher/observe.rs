@@ -6,7 +6,8 @@ use cell_runtime::node::CellNode;
 use cell_runtime::ports::{Every, PortOpenError};
 use serde::Serialize;
 use shared_types::samples::{
-    contact, ControllerStatus, HaltReason, HoleState, Mode, SupervisorMode, TransitionReason, WorldTruth, LATENCY_BUCKETS,
+    contact, ControllerStatus, HaltReason, HoleState, Mode, SupervisorMode, TransitionReason,
+    WorldTruth, LATENCY_BUCKETS,
 };
 use shared_types::streams;
 
@@ -131,7 +132,8 @@ impl Observer {
     }
 
     fn on_mode(&mut self, m: &SupervisorMode, say: &mut dyn FnMut(String)) {
-        if m.transition_count == self.transitions_seen && Mode::from_wire(m.mode) == Some(self.mode) {
+        if m.transition_count == self.transitions_seen && Mode::from_wire(m.mode) == Some(self.mode)
+        {
             return;
         }
         self.transitions_seen = m.transition_count;
@@ -141,27 +143,38 @@ impl Observer {
         }
         let reason = TransitionReason::from_wire(m.reason).map_or("?".into(), |r| format!("{r:?}"));
         let t = self.t(m.header.source_time_ns);
-        let error = self.last_status.map_or(0.0, |s| s.task_error.iter().map(|e| e * e).sum::<f64>().sqrt());
+        let error = self.last_status.map_or(0.0, |s| {
+            s.task_error.iter().map(|e| e * e).sum::<f64>().sqrt()
+        });
         say(format!(
             "t={t:7.2}s mode {} -> {} ({reason}), screw {}, final error {error:.4}",
             self.mode.short_name(),
             to.short_name(),
             m.target_hole
         ));
-        self.transitions.push(Transition { t, from: self.mode.short_name(), to: to.short_name(), reason });
+        self.transitions.push(Transition {
+            t,
+            from: self.mode.short_name(),
+            to: to.short_name(),
+            reason,
+        });
         self.mode = to;
     }
 
     fn on_status(&mut self, s: &ControllerStatus, say: &mut dyn FnMut(String)) {
-        self.first_status.get_or_insert((s.header.source_time_ns, s.ticks));
+        self.first_status
+            .get_or_insert((s.header.source_time_ns, s.ticks));
         self.compute_ns.push(s.compute_ns);
         let latched = (s.halt_latched == 1).then_some(s.halt_reason);
         if latched != self.latched {
-            let reason = HaltReason::from_wire(s.halt_reason).map_or("?".into(), |r| format!("{r:?}"));
+            let reason =
+                HaltReason::from_wire(s.halt_reason).map_or("?".into(), |r| format!("{r:?}"));
             let t = self.t(s.header.source_time_ns);
             match latched {
                 // The start-up latch and the stop at the end of a run are not faults.
-                Some(r) if r == HaltReason::Terminated as u32 => say(format!("t={t:7.2}s controller stopping")),
+                Some(r) if r == HaltReason::Terminated as u32 => {
+                    say(format!("t={t:7.2}s controller stopping"))
+                }
                 Some(r) if r != HaltReason::AwaitingRearm as u32 => {
                     say(format!("t={t:7.2}s FAULT HALT: {reason}"));
                     self.fault_halts.push(FaultHalt { t, reason });
@@ -181,10 +194,22 @@ impl Observer {
             let i = hole.id as usize % self.hole_states.len();
             let tightened = HoleState::Tightened as u32;
             if hole.state == tightened && self.hole_states[i] != tightened {
-                let offset_mm = if w.contact_hole == hole.id as i32 { w.contact_axis_offset * 1e3 } else { f64::NAN };
-                say(format!("t={t:7.2}s screw {} touched, axis offset {offset_mm:.2} mm", hole.id));
-                self.touches.push(Touch { t, hole: hole.id, offset_mm });
-            } else if hole.state == HoleState::Inserted as u32 && self.hole_states[i] != hole.state {
+                let offset_mm = if w.contact_hole == hole.id as i32 {
+                    w.contact_axis_offset * 1e3
+                } else {
+                    f64::NAN
+                };
+                say(format!(
+                    "t={t:7.2}s screw {} touched, axis offset {offset_mm:.2} mm",
+                    hole.id
+                ));
+                self.touches.push(Touch {
+                    t,
+                    hole: hole.id,
+                    offset_mm,
+                });
+            } else if hole.state == HoleState::Inserted as u32 && self.hole_states[i] != hole.state
+            {
                 say(format!("t={t:7.2}s screw {} inserted", hole.id));
             }
             self.hole_states[i] = hole.state;
@@ -192,24 +217,37 @@ impl Observer {
         let now_contact = (w.contact, w.contact_hole, w.contact_position);
         if w.contact == contact::COLLISION && now_contact != self.last_contact {
             self.collisions += 1;
-            say(format!("t={t:7.2}s COLLISION at {:?} (hole {})", w.contact_position, w.contact_hole));
+            say(format!(
+                "t={t:7.2}s COLLISION at {:?} (hole {})",
+                w.contact_position, w.contact_hole
+            ));
         }
         self.last_contact = now_contact;
     }
 
     /// The controller's loop statistics over the run.
     pub fn controller_summary(&self) -> ControllerSummary {
-        let Some(last) = self.last_status else { return ControllerSummary::default() };
+        let Some(last) = self.last_status else {
+            return ControllerSummary::default();
+        };
         let (t0, ticks0) = self.first_status.unwrap_or((0, 0));
         let dt = last.header.source_time_ns.saturating_sub(t0) as f64 / 1e9;
         let mut compute = self.compute_ns.clone();
         compute.sort_unstable();
-        let p99 = compute.get(((compute.len().max(1) - 1) as f64 * 0.99) as usize).copied().unwrap_or(0);
+        let p99 = compute
+            .get(((compute.len().max(1) - 1) as f64 * 0.99) as usize)
+            .copied()
+            .unwrap_or(0);
         let buckets: &[u32; LATENCY_BUCKETS] = &last.wakeup_histogram;
         ControllerSummary {
-            rate_hz: if dt > 0.0 { (last.ticks - ticks0) as f64 / dt } else { 0.0 },
+            rate_hz: if dt > 0.0 {
+                (last.ticks - ticks0) as f64 / dt
+            } else {
+                0.0
+            },
             overruns: last.overruns,
-            wakeup_p99_us: cell_runtime::rt::LatencyHistogram::quantile_of(buckets, 0.99) as f64 / 1e3,
+            wakeup_p99_us: cell_runtime::rt::LatencyHistogram::quantile_of(buckets, 0.99) as f64
+                / 1e3,
             step_p99_us: p99 as f64 / 1e3,
         }
     }

@@ -36,14 +36,22 @@ pub struct Summary {
 
 impl Summary {
     /// The summary of what `observer` saw.
-    pub fn new(scenario: &str, screws_total: usize, observer: &Observer, duration_s: f64) -> Summary {
+    pub fn new(
+        scenario: &str,
+        screws_total: usize,
+        observer: &Observer,
+        duration_s: f64,
+    ) -> Summary {
         Summary {
             scenario: scenario.to_string(),
             screws_total,
             screws_touched: observer.touches.len(),
             collisions: observer.collisions,
             final_offsets_mm: observer.touches.iter().map(|t| t.offset_mm).collect(),
-            offsets_within_2mm: observer.touches.iter().all(|t| t.offset_mm <= OFFSET_GOAL_MM),
+            offsets_within_2mm: observer
+                .touches
+                .iter()
+                .all(|t| t.offset_mm <= OFFSET_GOAL_MM),
             duration_s,
             transitions: observer.transitions.clone(),
             fault_halts: observer.fault_halts.clone(),
