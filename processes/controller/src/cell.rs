@@ -472,7 +472,8 @@ mod tests {
 
     #[test]
     fn every_fault_source_latches_its_reason() {
-        let cases: [(&str, fn(&mut World) -> HaltReason); 4] = [
+        type MakeFault = fn(&mut World) -> HaltReason;
+        let cases: [(&str, MakeFault); 4] = [
             ("invalid sample", |w| {
                 w.rejected += 1;
                 HaltReason::InvalidInput

@@ -66,7 +66,7 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
                 m.target_hole = -1;
             })
             .unwrap();
-        if k % 30 == 0 {
+        if k.is_multiple_of(30) {
             skeleton_out
                 .publish(t, |s| *s = bytemuck::Zeroable::zeroed())
                 .unwrap();

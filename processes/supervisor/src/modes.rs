@@ -144,7 +144,11 @@ impl ModeMachine {
     }
 
     /// Halt or HA: the cues decide; `lost` is the reason when nothing is seen.
-    fn decide_from_cues(&self, cues: &Cues, lost: TransitionReason) -> (Mode, TransitionReason, i32) {
+    fn decide_from_cues(
+        &self,
+        cues: &Cues,
+        lost: TransitionReason,
+    ) -> (Mode, TransitionReason, i32) {
         if let Some(hole) = screw_target(cues.screws, cues.status) {
             return (Mode::ScrewApproach, TransitionReason::ScrewSeen, hole);
         }
