@@ -603,8 +603,9 @@ fn bilinear_fixed(tex: &[u8], x: i64, z: i64) -> f32 {
 /// `floor` without a libm call (x86-64 without SSE4.1 has no floor instruction).
 #[inline(always)]
 fn floor_i32(x: f32) -> i32 {
+    // Saturates for texels near the horizon, where `as` clamps to i32::MIN.
     let i = x as i32;
-    i - (x < i as f32) as i32
+    i.saturating_sub((x < i as f32) as i32)
 }
 
 /// Fraction of a pixel of linear size `footprint` inside an edge at signed distance `dist`

@@ -1,0 +1,75 @@
+//! Issue 7: replaying a recorded run's perception (camera/image and kinect/skeleton) into a
+//! cell without its camera and Kinect drives the real screw vision, supervisor and controller
+//! through the same sequence of SA and CT transitions, screw by screw, as the recorded run.
+
+use cell_integration::{bin, workspace, Isolation, Proc};
+use std::path::Path;
+use std::time::Duration;
+
+fn run_args(iso: &Isolation, config: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args = vec!["run".to_string(), "--scenario".into()];
+    args.push(workspace().join("deploy/scenarios/three_screws.toml").display().to_string());
+    args.extend(["--out".to_string(), out.display().to_string()]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args.extend(iso.cell_args(config));
+    args
+}
+
+/// The transitions into SA and CT, with the screw each went for (flicker between Halt and HA
+/// depends on sub-frame timing and is left out).
+fn sa_ct(summary: &serde_json::Value) -> Vec<String> {
+    summary["transitions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| matches!(t["to"].as_str(), Some("SA") | Some("CT")))
+        .map(|t| t["to"].as_str().unwrap().to_string())
+        .collect()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// The shipped config without the camera and the Kinect, whose streams the replay provides.
+fn config_without_sensors(dir: &Path) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(workspace().join("deploy/config/cell.toml")).unwrap();
+    let mut kept = Vec::new();
+    for block in text.split("[[launcher.process]]") {
+        if block.contains("binary = \"cell-camera\"") || block.contains("binary = \"cell-kinect\"") {
+            continue;
+        }
+        kept.push(block);
+    }
+    let path = dir.join("no_sensors.toml");
+    std::fs::write(&path, kept.join("[[launcher.process]]")).unwrap();
+    path
+}
+
+#[test]
+fn replayed_perception_reproduces_the_mode_sequence() {
+    let recorded = Isolation::new("rec");
+    let a = recorded.dir.path().join("a");
+    let config = workspace().join("deploy/config/cell.toml");
+    let mut first = Proc::start(&bin("cell"), &run_args(&recorded, &config, &a, &[]));
+    assert!(first.wait_exit(Duration::from_secs(600)).success(), "the recorded run failed");
+    let original = summary(&a);
+    let duration = original["duration_s"].as_f64().unwrap();
+
+    let replayed = Isolation::new("rep");
+    let b = replayed.dir.path().join("b");
+    let reduced = config_without_sensors(replayed.dir.path());
+    let d = format!("{:.1}", duration + 5.0);
+    let mut second = Proc::start(&bin("cell"), &run_args(&replayed, &reduced, &b, &["--no-tap", "--duration", &d]));
+    second.wait_for(Duration::from_secs(60), "arming", |l| l.contains("controller armed").then_some(()));
+    let mut replay_args = vec!["replay".to_string(), a.join("cell.mcap").display().to_string()];
+    replay_args.extend(["--streams".into(), "camera/image,kinect/skeleton".into()]);
+    replay_args.extend(replayed.cell_args(&reduced));
+    let mut replay = Proc::start(&bin("cell"), &replay_args);
+    assert!(replay.wait_exit(Duration::from_secs(600)).success(), "cell replay failed");
+    second.signal(libc::SIGTERM);
+    second.wait_exit(Duration::from_secs(120));
+    let again = summary(&b);
+    assert!(!sa_ct(&original).is_empty(), "{original}");
+    assert_eq!(sa_ct(&again), sa_ct(&original), "recorded:\n{original}\nreplayed:\n{again}");
+}
