@@ -53,8 +53,10 @@ pub struct ChaosArgs {
 
 /// Scheduling slack of a shared 2-core VM on top of "budget + one tick" (NOTES section 6).
 const VM_SLACK_NS: u64 = 20_000_000;
-/// A starved process still gets crumbs of CPU; it must be caught within this [ns].
-const STARVE_BOUND_NS: u64 = 2_000_000_000;
+/// CPU starvation: the process runs `STARVE_RUN_NS` out of every `STARVE_CYCLE_NS` (the rest
+/// of the time it is stopped, as a process behind a hog at higher priority would be).
+const STARVE_CYCLE_NS: u64 = 300_000_000;
+const STARVE_RUN_NS: u64 = 5_000_000;
 /// How long a fault may take to be detected before the campaign calls it missed [ns].
 const DETECT_TIMEOUT_NS: u64 = 5_000_000_000;
 /// Joint speed under which the arm counts as standing still [rad/s].
@@ -317,10 +319,10 @@ fn bound_ns(config: &CellConfig, fault: &Fault) -> u64 {
     let tick = (1e9 / config.controller.rate_hz) as u64;
     match fault.kind {
         Kind::FrozenPublisher | Kind::Nan => tick + VM_SLACK_NS,
-        Kind::Starve => STARVE_BOUND_NS,
-        Kind::Kill | Kind::Freeze => {
+        Kind::Kill | Kind::Freeze | Kind::Starve => {
             let budget = config.staleness_budget_ns(fault.stream).unwrap_or(0);
-            budget + fault.stream.period_ns() + tick + VM_SLACK_NS
+            let cycle = if fault.kind == Kind::Starve { STARVE_CYCLE_NS } else { 0 };
+            budget + fault.stream.period_ns() + cycle + tick + VM_SLACK_NS
         }
     }
 }
@@ -407,7 +409,8 @@ impl Injection {
         Ok(inj)
     }
 
-    /// CPU starvation: every thread under SCHED_IDLE on CPU 0, with a busy thread of ours there.
+    /// CPU starvation: every thread under SCHED_IDLE on CPU 0, beside a busy thread of ours,
+    /// and stopped except for a short slice per cycle (see [`STARVE_CYCLE_NS`]).
     fn starve(&mut self, pid: i32) {
         for tid in tasks_of(pid) {
             set_policy(tid, libc::SCHED_IDLE, Some(0));
@@ -416,9 +419,20 @@ impl Injection {
         let flag = Arc::clone(&stop);
         let hog = std::thread::spawn(move || {
             let _ = cell_runtime::rt::pin_to_cpu(0);
+            let start = monotonic_ns();
+            let mut running = true;
             while !flag.load(Ordering::Relaxed) {
+                let phase = (monotonic_ns() - start) % STARVE_CYCLE_NS;
+                let run = phase < STARVE_RUN_NS;
+                if run != running {
+                    // SAFETY: signalling the process this campaign starves.
+                    unsafe { libc::kill(pid, if run { libc::SIGCONT } else { libc::SIGSTOP }) };
+                    running = run;
+                }
                 std::hint::spin_loop();
             }
+            // SAFETY: as above; it must not stay stopped.
+            unsafe { libc::kill(pid, libc::SIGCONT) };
         });
         self.hog = Some((stop, hog));
     }
