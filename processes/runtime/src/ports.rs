@@ -165,7 +165,7 @@ impl CellNode {
             subscriber,
             held: None,
             budget_ns,
-            track: SequenceTrack::default(),
+            track: SequenceTrack::for_stream(stream.spec),
         })
     }
 
@@ -175,7 +175,7 @@ impl CellNode {
         Ok(Every {
             spec: stream.spec,
             subscriber,
-            track: SequenceTrack::default(),
+            track: SequenceTrack::for_stream(stream.spec),
         })
     }
 
@@ -305,9 +305,17 @@ pub struct ReadCounters {
     pub out_of_order: u64,
     /// Sequence numbers never seen: overwritten before we read them, or lost.
     pub skipped: u64,
-    /// Times the sample origin changed (a publisher restarted).
+    /// Times the sample origin changed while the previous publisher was still live (its last
+    /// sample younger than the stream's nominal period times [`RESTART_PERIODS`]): two
+    /// publishers on a one-publisher stream, a fault.
     pub publisher_changes: u64,
+    /// Times the origin changed after the previous publisher had gone quiet: a restart.
+    pub publisher_restarts: u64,
 }
+
+/// A new publisher that appears within this many nominal periods of the old one's last sample
+/// is a second publisher, not a restart (a restart takes a process start, far longer).
+pub const RESTART_PERIODS: u64 = 3;
 
 /// Why the last rejected sample was rejected.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -332,11 +340,18 @@ pub enum Rejection {
 struct SequenceTrack {
     origin: Option<UniquePublisherId>,
     last_sequence: u64,
+    last_publish_ns: u64,
+    /// How close after the old publisher's last sample a new origin counts as concurrent [ns].
+    concurrent_ns: u64,
     counters: ReadCounters,
     last_rejection: Option<Rejection>,
 }
 
 impl SequenceTrack {
+    fn for_stream(spec: &StreamSpec) -> Self {
+        SequenceTrack { concurrent_ns: RESTART_PERIODS * spec.period_ns(), ..Default::default() }
+    }
+
     /// Judges one sample; `Ok` means take it.
     fn admit<T: Payload>(&mut self, origin: UniquePublisherId, payload: &T, now_ns: u64) -> bool {
         let verdict = self.judge(origin, payload, now_ns);
@@ -373,7 +388,12 @@ impl SequenceTrack {
         let seq = header.sequence;
         if self.origin != Some(origin) {
             if self.origin.is_some() {
-                self.counters.publisher_changes += 1;
+                let quiet = header.publish_time_ns.saturating_sub(self.last_publish_ns);
+                if quiet < self.concurrent_ns {
+                    self.counters.publisher_changes += 1;
+                } else {
+                    self.counters.publisher_restarts += 1;
+                }
             }
             self.origin = Some(origin);
         } else if seq <= self.last_sequence {
@@ -385,6 +405,7 @@ impl SequenceTrack {
             self.counters.skipped += seq - self.last_sequence - 1;
         }
         self.last_sequence = seq;
+        self.last_publish_ns = header.publish_time_ns;
         Ok(())
     }
 }

@@ -210,7 +210,7 @@ fn watch(args: WatchArgs) -> Result<i32> {
         "{}",
         serde_json::json!({"event": "summary", "received": counts.received, "corrupt": counts.corrupt,
             "lost": c.skipped, "invalid": c.invalid, "out_of_order": c.out_of_order,
-            "publisher_changes": c.publisher_changes})
+            "publisher_changes": c.publisher_changes, "publisher_restarts": c.publisher_restarts})
     );
     cell_runtime::notify::stopping();
     Ok(if counts.corrupt == 0 && c.skipped == 0 && c.invalid == 0 {
