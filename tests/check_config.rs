@@ -19,6 +19,16 @@ fn check(text: &str) -> (bool, String) {
     )
 }
 
+/// The shipped config with the rotation of the line starting `line_start` made non-orthonormal.
+fn skew(line_start: &str) -> String {
+    let text = shipped();
+    let lines: Vec<String> = text
+        .lines()
+        .map(|l| if l.starts_with(line_start) { l.replacen("[[1.0, 0.0, 0.0]", "[[1.0, 0.2, 0.0]", 1) } else { l.to_string() })
+        .collect();
+    lines.join("\n")
+}
+
 fn shipped() -> String {
     std::fs::read_to_string(workspace().join("deploy/config/cell.toml")).unwrap()
 }
@@ -57,15 +67,7 @@ fn broken_copies_fail_naming_the_key() {
             shipped().replace("fx = 880.0", "fx = nan"),
             "camera.fx",
         ),
-        (
-            "skewed rotation",
-            shipped().replacen(
-                "rotation = [[1.0, 0.0, 0.0]",
-                "rotation = [[1.0, 0.2, 0.0]",
-                1,
-            ),
-            "calibration.camera_in_flange.rotation",
-        ),
+        ("skewed rotation", skew("tool_in_flange = {"), "calibration.tool_in_flange.rotation"),
         (
             "unknown stream",
             shipped().replace("[streams.\"robot/state\"]", "[streams.\"robot/stat\"]"),

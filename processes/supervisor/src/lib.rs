@@ -21,8 +21,10 @@ pub struct SupervisorInput<'a> {
     pub new_skeleton: Option<&'a KinectSkeleton>,
     /// Whether the skeleton stream is fresh.
     pub skeleton_fresh: bool,
-    /// The newest hole table.
+    /// The newest hole table, however old.
     pub screws: Option<&'a ScrewTable>,
+    /// Whether the hole table stream is within its budget.
+    pub screws_fresh: bool,
     /// The newest controller status.
     pub status: Option<&'a ControllerStatus>,
 }
@@ -58,8 +60,10 @@ impl Supervisor {
         }
         let cues = Cues {
             hand: self.hand.hand(input.now_ns),
-            screws: input.screws,
+            screws: input.screws.filter(|_| input.screws_fresh),
             status: input.status,
+            screws_fresh: input.screws_fresh,
+            skeleton_fresh: input.skeleton_fresh,
             now_ns: input.now_ns,
         };
         let changed = self.modes.step(&cues);

@@ -61,7 +61,8 @@ fn main() -> Result<()> {
             now_ns: now,
             new_skeleton,
             skeleton_fresh,
-            screws: screws.sample().filter(|_| screws_fresh),
+            screws: screws.sample(),
+            screws_fresh,
             status: status.sample().filter(|_| status_fresh),
         };
         let (state, changed) = supervisor.tick(&input);

@@ -22,6 +22,10 @@ pub struct Cues<'a> {
     pub screws: Option<&'a ScrewTable>,
     /// The newest controller status.
     pub status: Option<&'a ControllerStatus>,
+    /// Whether the hole table stream is within its budget.
+    pub screws_fresh: bool,
+    /// Whether the skeleton stream is within its budget.
+    pub skeleton_fresh: bool,
     /// Now [ns].
     pub now_ns: u64,
 }
@@ -126,6 +130,9 @@ impl ModeMachine {
                 (Mode::Halt, TransitionReason::TighteningDone, -1)
             }
             Mode::CollaborativeTightening => (s.mode, s.reason, s.target_hole),
+            // Stale vision is the controller's fault to latch (DESIGN section 2), not a reason
+            // to leave SA quietly: the supervisor holds SA until fresh data says otherwise.
+            Mode::ScrewApproach if !cues.screws_fresh => (s.mode, s.reason, s.target_hole),
             Mode::ScrewApproach if target_alive(cues.screws, cues.status, s.target_hole) => {
                 if self.sa_done(cues.status, s.target_hole) {
                     (
@@ -138,6 +145,8 @@ impl ModeMachine {
                 }
             }
             Mode::ScrewApproach => self.decide_from_cues(cues, TransitionReason::ScrewLost),
+            // Likewise a silent Kinect in HA: the controller halts on it.
+            Mode::HandApproach if !cues.skeleton_fresh => (s.mode, s.reason, s.target_hole),
             Mode::HandApproach => self.decide_from_cues(cues, TransitionReason::HandLost),
             Mode::Halt => self.decide_from_cues(cues, s.reason),
         }
@@ -209,6 +218,8 @@ mod tests {
             hand: hand.then(|| Vector3::new(0.0, -0.6, 0.5)),
             screws,
             status: st,
+            screws_fresh: true,
+            skeleton_fresh: true,
             now_ns: 0,
         }
     }
@@ -256,6 +267,22 @@ mod tests {
             (Mode::Halt, TransitionReason::TighteningDone)
         );
         assert_eq!(m.state().transitions, 4);
+    }
+
+    #[test]
+    fn stale_perception_holds_the_mode_so_the_controller_latches() {
+        let mut m = ModeMachine::new(0.002, 0);
+        let inserted = table(3, HoleState::Inserted);
+        m.step(&cues(false, Some(&inserted), None));
+        assert_eq!(m.state().mode, Mode::ScrewApproach);
+        let stale = Cues { screws: None, screws_fresh: false, ..cues(false, None, None) };
+        m.step(&stale);
+        assert_eq!(m.state().mode, Mode::ScrewApproach, "SA is held while vision is silent");
+        let mut h = ModeMachine::new(0.002, 0);
+        h.step(&cues(true, None, None));
+        let silent = Cues { hand: None, skeleton_fresh: false, ..cues(false, None, None) };
+        h.step(&silent);
+        assert_eq!(h.state().mode, Mode::HandApproach, "HA is held while the Kinect is silent");
     }
 
     #[test]
