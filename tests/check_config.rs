@@ -24,7 +24,13 @@ fn skew(line_start: &str) -> String {
     let text = shipped();
     let lines: Vec<String> = text
         .lines()
-        .map(|l| if l.starts_with(line_start) { l.replacen("[[1.0, 0.0, 0.0]", "[[1.0, 0.2, 0.0]", 1) } else { l.to_string() })
+        .map(|l| {
+            if l.starts_with(line_start) {
+                l.replacen("[[1.0, 0.0, 0.0]", "[[1.0, 0.2, 0.0]", 1)
+            } else {
+                l.to_string()
+            }
+        })
         .collect();
     lines.join("\n")
 }
@@ -67,7 +73,11 @@ fn broken_copies_fail_naming_the_key() {
             shipped().replace("fx = 880.0", "fx = nan"),
             "camera.fx",
         ),
-        ("skewed rotation", skew("tool_in_flange = {"), "calibration.tool_in_flange.rotation"),
+        (
+            "skewed rotation",
+            skew("tool_in_flange = {"),
+            "calibration.tool_in_flange.rotation",
+        ),
         (
             "unknown stream",
             shipped().replace("[streams.\"robot/state\"]", "[streams.\"robot/stat\"]"),

@@ -59,6 +59,9 @@ fn frames_survive_a_killed_and_restarted_publisher() {
     assert_eq!(summary["lost"], 0, "{summary}");
     assert_eq!(summary["invalid"], 0, "{summary}");
     assert_eq!(summary["publisher_restarts"], 1, "{summary}");
-    assert_eq!(summary["publisher_changes"], 0, "a restart is not a second publisher: {summary}");
+    assert_eq!(
+        summary["publisher_changes"], 0,
+        "a restart is not a second publisher: {summary}"
+    );
     assert!(status.success(), "watch exited with {status}");
 }

@@ -8,7 +8,12 @@ use std::time::Duration;
 
 fn run_args(iso: &Isolation, config: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
     let mut args = vec!["run".to_string(), "--scenario".into()];
-    args.push(workspace().join("deploy/scenarios/three_screws.toml").display().to_string());
+    args.push(
+        workspace()
+            .join("deploy/scenarios/three_screws.toml")
+            .display()
+            .to_string(),
+    );
     args.extend(["--out".to_string(), out.display().to_string()]);
     args.extend(extra.iter().map(|s| s.to_string()));
     args.extend(iso.cell_args(config));
@@ -36,7 +41,8 @@ fn config_without_sensors(dir: &Path) -> std::path::PathBuf {
     let text = std::fs::read_to_string(workspace().join("deploy/config/cell.toml")).unwrap();
     let mut kept = Vec::new();
     for block in text.split("[[launcher.process]]") {
-        if block.contains("binary = \"cell-camera\"") || block.contains("binary = \"cell-kinect\"") {
+        if block.contains("binary = \"cell-camera\"") || block.contains("binary = \"cell-kinect\"")
+        {
             continue;
         }
         kept.push(block);
@@ -52,7 +58,10 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     let a = recorded.dir.path().join("a");
     let config = workspace().join("deploy/config/cell.toml");
     let mut first = Proc::start(&bin("cell"), &run_args(&recorded, &config, &a, &[]));
-    assert!(first.wait_exit(Duration::from_secs(600)).success(), "the recorded run failed");
+    assert!(
+        first.wait_exit(Duration::from_secs(600)).success(),
+        "the recorded run failed"
+    );
     let original = summary(&a);
     let duration = original["duration_s"].as_f64().unwrap();
 
@@ -60,16 +69,31 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     let b = replayed.dir.path().join("b");
     let reduced = config_without_sensors(replayed.dir.path());
     let d = format!("{:.1}", duration + 5.0);
-    let mut second = Proc::start(&bin("cell"), &run_args(&replayed, &reduced, &b, &["--no-tap", "--duration", &d]));
-    second.wait_for(Duration::from_secs(60), "arming", |l| l.contains("controller armed").then_some(()));
-    let mut replay_args = vec!["replay".to_string(), a.join("cell.mcap").display().to_string()];
+    let mut second = Proc::start(
+        &bin("cell"),
+        &run_args(&replayed, &reduced, &b, &["--no-tap", "--duration", &d]),
+    );
+    second.wait_for(Duration::from_secs(60), "arming", |l| {
+        l.contains("controller armed").then_some(())
+    });
+    let mut replay_args = vec![
+        "replay".to_string(),
+        a.join("cell.mcap").display().to_string(),
+    ];
     replay_args.extend(["--streams".into(), "camera/image,kinect/skeleton".into()]);
     replay_args.extend(replayed.cell_args(&reduced));
     let mut replay = Proc::start(&bin("cell"), &replay_args);
-    assert!(replay.wait_exit(Duration::from_secs(600)).success(), "cell replay failed");
+    assert!(
+        replay.wait_exit(Duration::from_secs(600)).success(),
+        "cell replay failed"
+    );
     second.signal(libc::SIGTERM);
     second.wait_exit(Duration::from_secs(120));
     let again = summary(&b);
     assert!(!sa_ct(&original).is_empty(), "{original}");
-    assert_eq!(sa_ct(&again), sa_ct(&original), "recorded:\n{original}\nreplayed:\n{again}");
+    assert_eq!(
+        sa_ct(&again),
+        sa_ct(&original),
+        "recorded:\n{original}\nreplayed:\n{again}"
+    );
 }

@@ -80,6 +80,9 @@ pub enum TickOutcome {
     },
 }
 
+/// Ticks of command-to-measurement lag of a tracking position-controlled robot.
+const LAG_TICKS: f64 = 3.0;
+
 /// Tolerance on limit checks of the OTG's own output (rounding, not slack).
 const LIMIT_TOLERANCE: f64 = 1e-9;
 
@@ -191,7 +194,30 @@ impl CellController {
     fn trip(&mut self, reason: HaltReason, measured: &JointState) {
         if self.latch.is_none() {
             self.latch = Some(reason);
-            self.controller.resync(measured);
+            let start = self.stop_start(measured);
+            self.controller.resync(&start);
+        }
+    }
+
+    /// Whether a command was produced yet (before that, only the measured state exists).
+    fn measured_commanded(&self) -> bool {
+        self.out.command.q.iter().any(|v| *v != 0.0)
+    }
+
+    /// Where the stop starts: the measured state, unless it is only the robot's few ticks of
+    /// lag behind the last command, in which case the command itself (a stop that started a
+    /// tick behind would ask for an impossible deceleration). A robot that has fallen behind
+    /// or stuck is always stopped from where it is (NOTES section 6, moveit2#2229).
+    fn stop_start(&self, measured: &JointState) -> JointState {
+        let last = self.out.command;
+        let p = self.controller.params();
+        let lag = LAG_TICKS * p.period;
+        let tracking =
+            (0..7).all(|i| (last.q[i] - measured.q[i]).abs() <= p.robot.limits.v_max[i] * lag);
+        if tracking && self.measured_commanded() {
+            last
+        } else {
+            *measured
         }
     }
 

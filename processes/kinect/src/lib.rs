@@ -36,42 +36,7 @@ use shared_types::robot::Pose;
 
 /// Converts a calibration entry to a pose `a_T_b`.
 pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    let r = nalgebra::Matrix3::from_fn(|i, j| p.rotation[i][j]);
-    Pose::from_parts(
-        nalgebra::Translation3::from(p.translation),
-        nalgebra::Rotation3::from_matrix_unchecked(r),
-    )
+    p.to_pose()
 }
 
-/// Lets one warning through per `interval_ns`, counting the ones held back.
-#[derive(Debug, Clone, Copy)]
-pub struct RateLimit {
-    interval_ns: u64,
-    last_ns: Option<u64>,
-    held: u64,
-}
-
-impl RateLimit {
-    /// One message per `interval_ns`.
-    pub fn new(interval_ns: u64) -> RateLimit {
-        RateLimit {
-            interval_ns,
-            last_ns: None,
-            held: 0,
-        }
-    }
-
-    /// `Some(held back since the last one)` when a message may be logged at `now_ns`.
-    pub fn allow(&mut self, now_ns: u64) -> Option<u64> {
-        match self.last_ns {
-            Some(last) if now_ns < last + self.interval_ns => {
-                self.held += 1;
-                None
-            }
-            _ => {
-                self.last_ns = Some(now_ns);
-                Some(core::mem::take(&mut self.held))
-            }
-        }
-    }
-}
+pub use cell_runtime::rate_limit::RateLimit;

@@ -31,5 +31,6 @@ pub mod liveness;
 pub mod node;
 pub mod notify;
 pub mod ports;
+pub mod rate_limit;
 pub mod rt;
 pub mod signals;

@@ -349,7 +349,10 @@ struct SequenceTrack {
 
 impl SequenceTrack {
     fn for_stream(spec: &StreamSpec) -> Self {
-        SequenceTrack { concurrent_ns: RESTART_PERIODS * spec.period_ns(), ..Default::default() }
+        SequenceTrack {
+            concurrent_ns: RESTART_PERIODS * spec.period_ns(),
+            ..Default::default()
+        }
     }
 
     /// Judges one sample; `Ok` means take it.

@@ -17,14 +17,7 @@ const NEAR_PLANE_M: f64 = 0.005;
 
 /// A pose from the config's rotation rows and translation.
 pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    let r = &p.rotation;
-    let m = nalgebra::Matrix3::new(
-        r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
-    );
-    Pose::from_parts(
-        nalgebra::Translation3::new(p.translation[0], p.translation[1], p.translation[2]),
-        nalgebra::Rotation3::from_matrix_unchecked(m),
-    )
+    p.to_pose()
 }
 
 /// Pinhole intrinsics [px].

@@ -200,36 +200,8 @@ impl ScrewVision {
     }
 }
 
-/// Rate limit for warnings about rejected frames: at most one per `period_ns`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct WarnLimiter {
-    period_ns: u64,
-    next_ns: u64,
-    suppressed: u64,
-}
-
-impl WarnLimiter {
-    /// At most one warning per `period_ns`.
-    pub fn new(period_ns: u64) -> WarnLimiter {
-        WarnLimiter {
-            period_ns,
-            next_ns: 0,
-            suppressed: 0,
-        }
-    }
-
-    /// `Some(n)` when a warning may be written at `now_ns`, with `n` the warnings suppressed
-    /// since the last one; `None` to stay quiet.
-    pub fn allow(&mut self, now_ns: u64) -> Option<u64> {
-        if now_ns >= self.next_ns {
-            self.next_ns = now_ns.saturating_add(self.period_ns);
-            Some(core::mem::take(&mut self.suppressed))
-        } else {
-            self.suppressed += 1;
-            None
-        }
-    }
-}
+/// At most one warning per period (the runtime's rate limit).
+pub use cell_runtime::rate_limit::RateLimit as WarnLimiter;
 
 #[cfg(test)]
 mod tests {

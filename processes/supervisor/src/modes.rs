@@ -275,14 +275,30 @@ mod tests {
         let inserted = table(3, HoleState::Inserted);
         m.step(&cues(false, Some(&inserted), None));
         assert_eq!(m.state().mode, Mode::ScrewApproach);
-        let stale = Cues { screws: None, screws_fresh: false, ..cues(false, None, None) };
+        let stale = Cues {
+            screws: None,
+            screws_fresh: false,
+            ..cues(false, None, None)
+        };
         m.step(&stale);
-        assert_eq!(m.state().mode, Mode::ScrewApproach, "SA is held while vision is silent");
+        assert_eq!(
+            m.state().mode,
+            Mode::ScrewApproach,
+            "SA is held while vision is silent"
+        );
         let mut h = ModeMachine::new(0.002, 0);
         h.step(&cues(true, None, None));
-        let silent = Cues { hand: None, skeleton_fresh: false, ..cues(false, None, None) };
+        let silent = Cues {
+            hand: None,
+            skeleton_fresh: false,
+            ..cues(false, None, None)
+        };
         h.step(&silent);
-        assert_eq!(h.state().mode, Mode::HandApproach, "HA is held while the Kinect is silent");
+        assert_eq!(
+            h.state().mode,
+            Mode::HandApproach,
+            "HA is held while the Kinect is silent"
+        );
     }
 
     #[test]

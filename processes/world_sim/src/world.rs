@@ -6,7 +6,7 @@ use crate::contact::{
 };
 use crate::operator::{HandState, Operator, OperatorBuildError};
 use crate::robot::{JointCommand, RobotEvents, RobotSim, RobotSimParams};
-use nalgebra::{Matrix3, Rotation3, Translation3, Vector3};
+use nalgebra::Vector3;
 use shared_types::config::{CellConfig, PoseConfig};
 use shared_types::robot::{JointVector, Lwr4, Pose, JOINTS};
 use shared_types::samples::{contact, HoleState, RobotState, TruthHole, WorldTruth};
@@ -14,11 +14,7 @@ use shared_types::scenario::Scenario;
 
 /// `a_T_b` from its config form (rotation rows, translation) [m].
 pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    let r = Matrix3::from_fn(|i, j| p.rotation[i][j]);
-    Pose::from_parts(
-        Translation3::from(Vector3::from(p.translation)),
-        Rotation3::from_matrix_unchecked(r),
-    )
+    p.to_pose()
 }
 
 /// Why a scenario cannot be simulated with a cell config.

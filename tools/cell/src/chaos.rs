@@ -128,6 +128,9 @@ struct Record {
     budget_ms: f64,
     halt_reason: String,
     halted_in_budget: bool,
+    /// The mode changed to one where the fault is harmless before it was detected; no halt
+    /// is then required.
+    left_critical_mode: bool,
     travel_after_fault_mm: f64,
     collisions: u64,
     limit_violations: u64,
@@ -321,9 +324,26 @@ fn bound_ns(config: &CellConfig, fault: &Fault) -> u64 {
         Kind::FrozenPublisher | Kind::Nan => tick + VM_SLACK_NS,
         Kind::Kill | Kind::Freeze | Kind::Starve => {
             let budget = config.staleness_budget_ns(fault.stream).unwrap_or(0);
-            let cycle = if fault.kind == Kind::Starve { STARVE_CYCLE_NS } else { 0 };
+            let cycle = if fault.kind == Kind::Starve {
+                STARVE_CYCLE_NS
+            } else {
+                0
+            };
             budget + fault.stream.period_ns() + cycle + tick + VM_SLACK_NS
         }
+    }
+}
+
+/// The modes in which `fault` must halt the controller.
+fn critical_modes(fault: &Fault) -> &'static [Mode] {
+    match fault.target {
+        "camera" | "screw_vision"
+            if matches!(fault.kind, Kind::Kill | Kind::Freeze | Kind::Starve) =>
+        {
+            &[Mode::ScrewApproach]
+        }
+        "kinect" => &[Mode::HandApproach],
+        _ => &Mode::ALL,
     }
 }
 
@@ -463,6 +483,9 @@ impl Injection {
 /// What the measurement loop saw.
 #[derive(Default)]
 struct Seen {
+    /// The controller left every mode in which the fault is critical before detecting it
+    /// (the fault then needs no halt: e.g. a Kinect fault just as SA began).
+    left_critical_mode: bool,
     detect: Option<(u64, u32)>,
     halt_cmd: Option<u64>,
     still: Option<u64>,
@@ -484,9 +507,17 @@ fn watch(
         step(session)?;
         inj.keep_going();
         let now = monotonic_ns();
+        let critical = critical_modes(&inj.fault);
         probe.status.drain(now, |s| {
             if seen.detect.is_none() && s.halt_latched == 1 && s.header.source_time_ns >= t_fault {
                 seen.detect = Some((s.header.source_time_ns, s.halt_reason));
+            }
+            let mode = Mode::from_wire(s.mode);
+            if seen.detect.is_none()
+                && s.header.source_time_ns >= t_fault
+                && !critical.iter().any(|m| Some(*m) == mode)
+            {
+                seen.left_critical_mode = true;
             }
         });
         probe.commands.drain(now, |c| {
@@ -587,7 +618,10 @@ fn inject_and_measure(
             .detect
             .and_then(|(_, r)| HaltReason::from_wire(r))
             .map_or("none".into(), |r| format!("{r:?}")),
-        halted_in_budget: seen.detect.is_some_and(|(d, _)| d - t_fault <= bound),
+        halted_in_budget: seen
+            .detect
+            .map_or(seen.left_critical_mode, |(d, _)| d - t_fault <= bound),
+        left_critical_mode: seen.left_critical_mode,
         travel_after_fault_mm: seen.travel_m * 1e3,
         collisions: session.observer.collisions - collisions_before,
         limit_violations,

@@ -24,7 +24,7 @@ pub use geometry::{project, Span, ToolCylinder, ToolHit, NEAR_M};
 pub use tables::{TEXEL_M, TEXTURE_SIZE};
 
 use geometry::{circle_hull, perpendiculars, span_of};
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared_types::config::{CameraConfig, CheckConfig, ConfigError, PoseConfig};
@@ -58,11 +58,7 @@ const HOLE_ON_FLANK_TOLERANCE_M: f64 = 1e-3;
 
 /// Converts a calibration entry to a pose `a_T_b`.
 pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    let r = Matrix3::from_fn(|i, j| p.rotation[i][j]);
-    Pose::from_parts(
-        nalgebra::Translation3::new(p.translation[0], p.translation[1], p.translation[2]),
-        nalgebra::Rotation3::from_matrix_unchecked(r),
-    )
+    p.to_pose()
 }
 
 /// What the renderer needs to know about the world that does not change during a run.
