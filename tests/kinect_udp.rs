@@ -10,23 +10,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 const LONG: Duration = Duration::from_secs(60);
-const JOINTS: [&str; 15] = [
-    "head",
-    "neck",
-    "torso",
-    "left_shoulder",
-    "left_elbow",
-    "left_hand",
-    "right_shoulder",
-    "right_elbow",
-    "right_hand",
-    "left_hip",
-    "left_knee",
-    "left_foot",
-    "right_hip",
-    "right_knee",
-    "right_foot",
-];
+/// The joint names of the documented datagram format.
+const JOINTS: [&str; 15] = cell_kinect::udp::JOINT_NAMES;
 
 fn skeleton(user_id: u32) -> serde_json::Value {
     let joints: serde_json::Map<String, serde_json::Value> = JOINTS

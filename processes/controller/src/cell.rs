@@ -97,6 +97,8 @@ pub struct CellController {
     rejected_seen: u64,
     tightened_mask: u64,
     target_hole: i32,
+    /// A step has produced a command (before that, only the measured state exists).
+    commanded: bool,
     /// Re-arm requests refused because an input was unhealthy.
     pub refused_rearms: u64,
 }
@@ -114,6 +116,7 @@ impl CellController {
             rejected_seen: 0,
             tightened_mask: 0,
             target_hole: -1,
+            commanded: false,
             refused_rearms: 0,
         }
     }
@@ -153,6 +156,7 @@ impl CellController {
             },
             &mut self.out,
         );
+        self.commanded = true;
         self.after_step(step, task, &measured);
         let at_rest = self.latch.is_some() && step == StepStatus::Standstill;
         self.write(task, command, status);
@@ -199,11 +203,6 @@ impl CellController {
         }
     }
 
-    /// Whether a command was produced yet (before that, only the measured state exists).
-    fn measured_commanded(&self) -> bool {
-        self.out.command.q.iter().any(|v| *v != 0.0)
-    }
-
     /// Where the stop starts: the measured state, unless it is only the robot's few ticks of
     /// lag behind the last command, in which case the command itself (a stop that started a
     /// tick behind would ask for an impossible deceleration). A robot that has fallen behind
@@ -214,7 +213,7 @@ impl CellController {
         let lag = LAG_TICKS * p.period;
         let tracking =
             (0..7).all(|i| (last.q[i] - measured.q[i]).abs() <= p.robot.limits.v_max[i] * lag);
-        if tracking && self.measured_commanded() {
+        if tracking && self.commanded {
             last
         } else {
             *measured

@@ -42,15 +42,7 @@ fn panel(
 
 /// Draws both histograms side by side.
 pub fn histogram(path: &Path, (detect, still): &(Vec<f64>, Vec<f64>)) -> Result<()> {
-    static FONT: std::sync::Once = std::sync::Once::new();
-    FONT.call_once(|| {
-        // DejaVu Sans from the `dejavu` crate: no system fonts needed.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
+    cell_recorder::plot::register_font();
     let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let (left, right) = root.split_horizontally(600);

@@ -157,7 +157,9 @@ pub fn plot_figure3_sized(
     Ok(fig)
 }
 
-fn register_font() {
+/// Registers DejaVu Sans as plotters' "sans-serif", once per process; every PNG of the
+/// project calls it before drawing text.
+pub fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // DejaVu Sans from the `dejavu` crate: no system fonts needed.
