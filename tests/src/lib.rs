@@ -70,6 +70,16 @@ impl Isolation {
     }
 }
 
+impl Drop for Isolation {
+    /// The test's children are reaped by now (they are declared after it): remove its
+    /// shared-memory files as well as its root, so no test leaves iceoryx2 state behind.
+    fn drop(&mut self) {
+        if let Ok(settings) = cell_runtime::node::IpcSettings::new(&self.root, &self.prefix) {
+            let _ = cell_runtime::node::remove_shared_memory(&settings);
+        }
+    }
+}
+
 /// A child whose stdout lines arrive on a channel; killed and reaped on drop.
 pub struct Proc {
     child: Option<Child>,

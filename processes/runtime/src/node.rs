@@ -154,6 +154,28 @@ fn quiet_iceoryx_logs() {
     ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
+/// Removes the shared-memory files of a cell whose processes have all exited: every
+/// `/dev/shm` entry named by its prefix followed by iceoryx2's 40-hex-digit config hash. Its
+/// root path is the caller's to remove too (NOTES section 4: never one without the other).
+/// For tests and one-shot tools with a prefix of their own; never for a running cell.
+pub fn remove_shared_memory(settings: &IpcSettings) -> std::io::Result<usize> {
+    let mut removed = 0;
+    for entry in std::fs::read_dir("/dev/shm")? {
+        let name = entry?.file_name();
+        let Some(rest) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix(settings.prefix.as_str()))
+        else {
+            continue;
+        };
+        let hashed = rest.len() > 40 && rest.as_bytes()[..40].iter().all(u8::is_ascii_hexdigit);
+        if hashed && std::fs::remove_file(std::path::Path::new("/dev/shm").join(&name)).is_ok() {
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -207,6 +207,8 @@ fn parent_iceoryx2(dir: &std::path::Path, frames: usize, gap: Duration) -> Resul
     }
     let report: ChildReport = serde_json::from_str(&read_line(&mut out)?)?;
     let _ = child.0.wait();
+    drop((publisher, node));
+    let _ = cell_runtime::node::remove_shared_memory(&ipc);
     Ok(report)
 }
 
