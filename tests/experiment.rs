@@ -3,31 +3,19 @@
 //! sources), arms the controller once, and must touch 3 of 3 screws with no collision and
 //! every axis offset at or under 2 mm.
 
-use cell_integration::{bin, workspace, Isolation, Proc};
+use cell_integration::{run_scenario, shipped_config, Isolation};
 use std::time::Duration;
 
 #[test]
 fn three_screws_are_touched_without_collision() {
     let iso = Isolation::new("three");
-    let out = iso.dir.path().join("out");
-    let mut args = vec!["run".to_string(), "--scenario".into()];
-    args.push(
-        workspace()
-            .join("deploy/scenarios/three_screws.toml")
-            .display()
-            .to_string(),
+    let run = run_scenario(
+        &iso,
+        "three_screws",
+        &shipped_config(),
+        Duration::from_secs(600),
     );
-    args.extend(["--out".to_string(), out.display().to_string()]);
-    args.extend(iso.cell_args(&workspace().join("deploy/config/cell.toml")));
-    let mut cell = Proc::start(&bin("cell"), &args);
-    let status = cell.wait_exit(Duration::from_secs(600));
-    cell.rest();
-    let log = cell.seen.join("\n");
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("summary.json"))
-            .unwrap_or_else(|e| panic!("no summary ({e}):\n{log}")),
-    )
-    .unwrap();
+    let (summary, log) = (&run.summary, &run.log);
     assert_eq!(summary["screws_total"], 3, "{summary}");
     assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
     assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
@@ -51,5 +39,9 @@ fn three_screws_are_touched_without_collision() {
     for mode in ["HA", "SA", "CT"] {
         assert!(modes.contains(&mode), "no {mode} in {modes:?}");
     }
-    assert!(status.success(), "cell run exited with {status}\n{log}");
+    assert!(
+        run.status.success(),
+        "cell run exited with {}\n{log}",
+        run.status
+    );
 }

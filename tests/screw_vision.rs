@@ -78,7 +78,7 @@ fn frames_become_a_hole_table_and_bad_frames_are_dropped() {
     scenario.truth.camera_in_flange = cell.calibration.camera_in_flange;
     scenario.truth.camera = cell.camera;
     let robot = Lwr4 {
-        e_t_c: cell_screw_vision::geometry::pose_from_config(&cell.calibration.camera_in_flange),
+        e_t_c: cell.calibration.camera_in_flange.to_pose(),
         ..Lwr4::default()
     };
     let target = flange_facing(&robot, scenario.flank.distance_m, 0.0, 0.7, 0.22);

@@ -204,3 +204,40 @@ pub fn event(line: &str, event: &str) -> Option<serde_json::Value> {
     let v: serde_json::Value = serde_json::from_str(line.trim_start_matches(|c| c != '{')).ok()?;
     (v.get("event")?.as_str()? == event).then_some(v)
 }
+
+/// What `cell run --scenario` left behind.
+pub struct ScenarioRun {
+    /// `summary.json`.
+    pub summary: serde_json::Value,
+    /// The launcher's stdout, for failure messages.
+    pub log: String,
+    /// Its exit status.
+    pub status: ExitStatus,
+}
+
+/// The shipped cell config, `deploy/config/cell.toml`.
+pub fn shipped_config() -> PathBuf {
+    workspace().join("deploy/config/cell.toml")
+}
+
+/// Runs `cell run --scenario deploy/scenarios/NAME.toml --config CONFIG` under `iso` until
+/// it exits (at most `timeout`), and reads its summary.
+pub fn run_scenario(iso: &Isolation, name: &str, config: &Path, timeout: Duration) -> ScenarioRun {
+    let out = iso.dir.path().join("out");
+    let scenario = workspace().join(format!("deploy/scenarios/{name}.toml"));
+    let mut args = vec!["run".to_string(), "--scenario".into()];
+    args.push(scenario.display().to_string());
+    args.extend(["--out".to_string(), out.display().to_string()]);
+    args.extend(iso.cell_args(config));
+    let mut cell = Proc::start(&bin("cell"), &args);
+    let status = cell.wait_exit(timeout);
+    cell.rest();
+    let log = cell.seen.join("\n");
+    let text = std::fs::read_to_string(out.join("summary.json"))
+        .unwrap_or_else(|e| panic!("no summary ({e}):\n{log}"));
+    ScenarioRun {
+        summary: serde_json::from_str(&text).unwrap(),
+        log,
+        status,
+    }
+}

@@ -37,16 +37,7 @@ fn open_source(
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .init();
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("cell-camera: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    cell_runtime::cli::process_main("cell-camera", || run(Args::parse()))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

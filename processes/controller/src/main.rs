@@ -131,11 +131,11 @@ fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
     })
 }
 
-fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .init();
-    let args = Args::parse();
+fn main() -> std::process::ExitCode {
+    cell_runtime::cli::process_main("cell-controller", || run(Args::parse()))
+}
+
+fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let (config, ipc) = args.cell.load()?;
     let node = CellNode::create("controller", &ipc)?;

@@ -31,12 +31,4 @@ pub mod udp;
 
 pub use sim::{KinectSimSetup, SkeletonSim};
 
-use shared_types::config::PoseConfig;
-use shared_types::robot::Pose;
-
-/// Converts a calibration entry to a pose `a_T_b`.
-pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    p.to_pose()
-}
-
 pub use cell_runtime::rate_limit::RateLimit;

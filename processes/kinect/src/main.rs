@@ -11,16 +11,7 @@ use shared_types::{samples::KinectSkeleton, scenario::Scenario, streams};
 use std::{net::UdpSocket, process::ExitCode, time::Duration};
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .init();
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("cell-kinect: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    cell_runtime::cli::process_main("cell-kinect", || run(Args::parse()))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

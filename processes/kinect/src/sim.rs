@@ -131,7 +131,7 @@ impl SkeletonSim {
         let noise = Normal::new(0.0, setup.sigma_m)
             .map_err(|e| ConfigError::new("noise.kinect_sigma_m", e.to_string()))?;
         Ok(SkeletonSim {
-            k_t_b: crate::pose_from_config(&setup.kinect_in_base).inverse(),
+            k_t_b: setup.kinect_in_base.to_pose().inverse(),
             noise,
             rng: ChaCha8Rng::seed_from_u64(setup.seed ^ 0x4B1E_C700_0000_0004),
             history: [HandTruth::default(); HISTORY],

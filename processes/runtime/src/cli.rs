@@ -54,3 +54,25 @@ impl CellArgs {
         ]
     }
 }
+
+/// The `main` of every cell process: logs to stderr (`RUST_LOG`, default `info`), runs `run`,
+/// and on an error prints `NAME: error: ...` with its causes and exits with code 2, so a
+/// launcher or systemd sees a failed start the same way for every process.
+pub fn process_main(
+    name: &str,
+    run: impl FnOnce() -> anyhow::Result<()>,
+) -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}

@@ -75,6 +75,31 @@ pub struct Detector {
     pub detections: Vec<Detection>,
 }
 
+/// The full-resolution window [`Detector`] refines a hole at `point` with footprint `fp` in:
+/// the rim annulus and a pixel of margin. `None` when it leaves the image or exceeds the
+/// largest window; a hole there is never detected.
+fn refine_window(point: Vector2<f64>, fp: &Footprint) -> Option<Rect> {
+    let semi = fp.extent / 2.0;
+    let reach = RIM_OUTER * semi.x.max(semi.y);
+    let half = reach.ceil() as i32 + 1;
+    let (x0, y0) = (point.x.round() as i32 - half, point.y.round() as i32 - half);
+    let side = 2 * half + 1;
+    let inside = x0 >= 1
+        && y0 >= 1
+        && x0 + side < IMAGE_WIDTH as i32 - 1
+        && y0 + side < IMAGE_HEIGHT as i32 - 1;
+    (inside && side <= MAX_ROI).then(|| Rect::new(x0, y0, side, side))
+}
+
+/// True when a hole at `point` with footprint `fp`, or anywhere within `margin` px of it, lies
+/// where the detector can find it (its refinement window wholly in the image). Elsewhere, not
+/// being detected says nothing about a hole.
+pub fn detectable(point: Vector2<f64>, fp: &Footprint, margin: f64) -> bool {
+    let mut grown = *fp;
+    grown.extent += Vector2::repeat(2.0 * margin / RIM_OUTER);
+    refine_window(point, &grown).is_some()
+}
+
 impl std::fmt::Debug for Detector {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Detector")
@@ -260,22 +285,11 @@ impl Detector {
         coarse: Vector2<f64>,
         fp: &Footprint,
     ) -> Result<Option<Vector2<f64>>, VisionError> {
-        let semi = fp.extent / 2.0;
-        let reach = RIM_OUTER * semi.x.max(semi.y);
-        let half = reach.ceil() as i32 + 1;
-        let (x0, y0) = (
-            coarse.x.round() as i32 - half,
-            coarse.y.round() as i32 - half,
-        );
-        let side = 2 * half + 1;
-        let inside = x0 >= 1
-            && y0 >= 1
-            && x0 + side < IMAGE_WIDTH as i32 - 1
-            && y0 + side < IMAGE_HEIGHT as i32 - 1;
-        if !inside || side > MAX_ROI {
+        let Some(rect) = refine_window(coarse, fp) else {
             return Ok(None);
-        }
-        let rect = Rect::new(x0, y0, side, side);
+        };
+        let semi = fp.extent / 2.0;
+        let side = rect.width;
         let src = frame.roi(rect)?;
         let out = Rect::new(0, 0, side, side);
         let mut gx = self.grad_x.roi_mut(out)?;

@@ -7,18 +7,13 @@
 //! points of C into B; C has z along the optical axis, x to the right and y down in the image.
 
 use nalgebra::{Point3, Vector2, Vector3};
-use shared_types::config::{CameraConfig, CellConfig, PoseConfig};
+use shared_types::config::{CameraConfig, CellConfig};
 use shared_types::robot::{JointVector, Lwr4, Pose};
 
 /// Points on a projected circle; 16 keep the polygon area within 2.6 % of the ellipse's.
 const CIRCLE_POINTS: usize = 16;
 /// Nearest depth in C at which a point counts as visible [m].
 const NEAR_PLANE_M: f64 = 0.005;
-
-/// A pose from the config's rotation rows and translation.
-pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    p.to_pose()
-}
 
 /// Pinhole intrinsics [px].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,8 +57,8 @@ impl CameraModel {
     /// The model the cell config describes (coarse calibration).
     pub fn from_config(config: &CellConfig) -> CameraModel {
         let robot = Lwr4 {
-            e_t_c: pose_from_config(&config.calibration.camera_in_flange),
-            e_t_tool: pose_from_config(&config.calibration.tool_in_flange),
+            e_t_c: config.calibration.camera_in_flange.to_pose(),
+            e_t_tool: config.calibration.tool_in_flange.to_pose(),
             ..Lwr4::default()
         };
         CameraModel {

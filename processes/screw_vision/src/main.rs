@@ -27,17 +27,8 @@ const WAIT: Duration = Duration::from_millis(100);
 /// At most one warning about rejected frames per this period [ns].
 const WARN_PERIOD_NS: u64 = 2_000_000_000;
 
-fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("cell-screw-vision: error: {e:#}");
-        std::process::exit(2);
-    }
+fn main() -> std::process::ExitCode {
+    cell_runtime::cli::process_main("cell-screw-vision", || run(Args::parse()))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

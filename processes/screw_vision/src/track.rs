@@ -5,6 +5,11 @@
 //! - **Matching.** A detection joins the nearest unclaimed hole within one hole diameter (in B).
 //!   A scenario grid has a pitch of at least two diameters (`shared_types::scenario`), so a
 //!   detection within one diameter of a hole is more than one diameter from every other hole.
+//! - **Drift.** A coarse E_T_C puts every hole off in B by a bias that changes as the camera
+//!   turns (several mm over a sweep of the arm), much the same for all holes in one view. Each
+//!   image, the empty holes not seen move by the median shift of the matched empty holes, so
+//!   a hole back in view is looked for where it now appears, not where it appeared when last
+//!   seen. A hole holding a screw keeps the position measured before the screw went in.
 //! - **New holes** start tentative and get an id once seen in two consecutive frames, so a speck
 //!   of noise never becomes a hole. A detection nearer than 1.5 diameters to a known hole never
 //!   starts one (a screw's shaft can split or shift a hole's blob).
@@ -13,7 +18,8 @@
 //!   below the threshold *and* the hole got brighter, in two consecutive images (so a single
 //!   noisy frame or a lighting change never inserts a screw; detection comes one frame late).
 //!   A hole that reappears (from occlusion or from outside the image) is compared with its
-//!   last empty look.
+//!   last empty look, but only where the detector could have found it: near the image border
+//!   an empty hole goes undetected too.
 //! - **Position.** An empty hole's position follows its detections; once a screw is in, the
 //!   screw spoils the blob, so the position is frozen and the image point is predicted from it.
 
@@ -109,6 +115,9 @@ pub struct Track {
     previous: Option<Patch>,
     /// Its relative brightness at its last empty look.
     empty_level: Option<f64>,
+    /// Back in view and not yet compared with its last empty look where it could have been
+    /// detected.
+    returning: bool,
     suspect: Option<Suspect>,
     hits: u32,
     matched: bool,
@@ -127,6 +136,7 @@ impl Track {
             level: 0.0,
             previous: None,
             empty_level: None,
+            returning: false,
             suspect: None,
             hits: 1,
             matched: true,
@@ -173,6 +183,8 @@ pub struct Tracker {
     next_id: u32,
     pairs: Vec<(f64, usize, usize)>,
     claimed: Vec<bool>,
+    /// This image's shifts of matched empty holes, one axis at a time (for the median).
+    shifts: [Vec<f64>; 3],
     patch: Patch,
 }
 
@@ -186,6 +198,7 @@ impl Tracker {
             next_id: 0,
             pairs: Vec::with_capacity(MAX_TRACKS * crate::detect::MAX_DETECTIONS),
             claimed: Vec::with_capacity(crate::detect::MAX_DETECTIONS),
+            shifts: std::array::from_fn(|_| Vec::with_capacity(MAX_TRACKS)),
             patch: Patch::default(),
         }
     }
@@ -198,6 +211,7 @@ impl Tracker {
     /// Folds one image's detections into the table.
     pub fn update(&mut self, detections: &[Detection], ctx: &FrameContext<'_>) {
         self.associate(detections);
+        self.follow_drift();
         self.tracks.retain(|t| t.id.is_some() || t.matched);
         self.start_new(detections);
         for i in 0..self.tracks.len() {
@@ -230,6 +244,9 @@ impl Tracker {
         for t in self.tracks.iter_mut() {
             t.matched = false;
         }
+        for axis in self.shifts.iter_mut() {
+            axis.clear();
+        }
         for &(_, ti, di) in &self.pairs {
             let t = &mut self.tracks[ti];
             if t.matched || self.claimed[di] {
@@ -239,12 +256,35 @@ impl Tracker {
             self.claimed[di] = true;
             let d = &detections[di];
             if t.content == Content::Empty {
+                let shift = d.base_position - t.base_position;
+                for (axis, v) in self.shifts.iter_mut().zip(shift.iter()) {
+                    axis.push(*v);
+                }
                 t.base_position = d.base_position;
             }
             t.hits += 1;
             if t.id.is_none() && self.next_id < MAX_HOLES as u32 {
                 t.id = Some(self.next_id);
                 self.next_id += 1;
+            }
+        }
+    }
+
+    /// Moves every empty hole not measured in this image by the median shift of those
+    /// measured. A hole holding a screw keeps the position measured before the screw went in:
+    /// SA servoes onto it, and E,sa_T_E* (eq. 26) was taught with positions measured that way,
+    /// from the view HA gives when the operator inserts a screw.
+    fn follow_drift(&mut self) {
+        let mut drift = Vector3::zeros();
+        for (d, axis) in drift.iter_mut().zip(self.shifts.iter_mut()) {
+            let Some(m) = median(axis) else {
+                return; // no empty hole matched: nothing says how the view moved
+            };
+            *d = m;
+        }
+        for t in self.tracks.iter_mut() {
+            if t.content == Content::Empty && !t.matched {
+                t.base_position += drift;
             }
         }
     }
@@ -282,7 +322,13 @@ impl Tracker {
             forget_look(t);
             return;
         }
-        judge(t, &self.patch, &self.rule, ctx.image_sequence);
+        // Within the matching gate (a hole diameter) of where it is predicted, as the
+        // prediction itself may be off by that much.
+        let detectable = ctx
+            .view
+            .footprint(&t.base_position, self.parts.hole_diameter_m)
+            .is_some_and(|fp| crate::detect::detectable(spot.hole, &fp, spot.hole_diameter));
+        judge(t, &self.patch, &self.rule, ctx.image_sequence, detectable);
     }
 }
 
@@ -308,61 +354,208 @@ fn forget_look(t: &mut Track) {
 }
 
 /// NCC with the previous image, and the two-image insertion rule.
-fn judge(t: &mut Track, now: &Patch, rule: &InsertionRule, sequence: u64) {
+fn judge(t: &mut Track, now: &Patch, rule: &InsertionRule, sequence: u64, detectable: bool) {
     let level = now.hole_level();
     t.level = level;
     t.correlation = t.previous.as_ref().map_or(1.0, |p| p.ncc(now));
+    t.returning |= t.previous.is_none();
     if t.content == Content::Empty {
         t.suspect = match t.suspect.take() {
             Some(s) => {
-                if s.confirmed_by(now, level, t.matched, rule) {
+                if s.confirmed_by(now, level, detectable, rule) {
                     t.content = Content::Inserted { since: sequence };
                 }
                 None
             }
-            None => suspect(t, level, rule),
+            None => suspect(t, level, detectable, rule),
         };
-        if t.content == Content::Empty && t.suspect.is_none() {
+        // Only a look where an empty hole would have been detected is a reference: near the
+        // border a screw may already be in a hole that came into view.
+        if t.content == Content::Empty && t.suspect.is_none() && detectable {
             t.empty_level = Some(level);
         }
     }
+    t.returning &= !detectable;
     t.previous = Some(*now);
 }
 
-/// A first sign of a screw: the NCC with the previous image dropped and the region got
-/// brighter; or, for a hole back in view (no previous patch), the hole no longer looks like
-/// one to the detector and is much brighter than at its last empty look.
-fn suspect(t: &Track, level: f64, rule: &InsertionRule) -> Option<Suspect> {
-    match (&t.previous, t.empty_level) {
-        (Some(prev), _) => {
-            let prev_level = prev.hole_level();
-            (t.correlation < rule.ncc_threshold && rule.brightened(prev_level, level)).then_some(
-                Suspect {
-                    reference: Some(*prev),
-                    level: prev_level,
-                },
-            )
-        }
-        (None, Some(empty)) => {
-            (!t.matched && rule.much_brighter(empty, level)).then_some(Suspect {
+/// A first sign of a screw: for a hole back in view, at its first look where it could have
+/// been detected, it is much brighter than at its last empty look; otherwise, the NCC with
+/// the previous image dropped and the region got brighter.
+fn suspect(t: &Track, level: f64, detectable: bool, rule: &InsertionRule) -> Option<Suspect> {
+    if let (true, true, Some(empty)) = (t.returning, detectable, t.empty_level) {
+        if rule.much_brighter(empty, level) {
+            return Some(Suspect {
                 reference: None,
                 level: empty,
-            })
+            });
         }
-        (None, None) => None,
     }
+    let prev = t.previous.as_ref()?;
+    let prev_level = prev.hole_level();
+    (t.correlation < rule.ncc_threshold && rule.brightened(prev_level, level)).then_some(Suspect {
+        reference: Some(*prev),
+        level: prev_level,
+    })
 }
 
 impl Suspect {
     /// The next image still shows the change.
-    fn confirmed_by(&self, now: &Patch, level: f64, detected: bool, rule: &InsertionRule) -> bool {
+    fn confirmed_by(
+        &self,
+        now: &Patch,
+        level: f64,
+        detectable: bool,
+        rule: &InsertionRule,
+    ) -> bool {
         match &self.reference {
             Some(r) => r.ncc(now) < rule.ncc_threshold && rule.brightened(self.level, level),
-            None => !detected && rule.much_brighter(self.level, level),
+            None => detectable && rule.much_brighter(self.level, level),
         }
     }
 }
 
 fn in_image(p: &Vector2<f64>) -> bool {
     p.x >= 0.0 && p.y >= 0.0 && p.x <= IMAGE_WIDTH as f64 && p.y <= IMAGE_HEIGHT as f64
+}
+
+/// The median of `values` (reordered), `None` when empty.
+fn median(values: &mut [f64]) -> Option<f64> {
+    let n = values.len();
+    if n == 0 {
+        return None;
+    }
+    values.sort_unstable_by(f64::total_cmp);
+    Some(if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) / 2.0
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::View;
+    use crate::testing::view_facing_flank;
+
+    const HOLE: f64 = 0.008;
+
+    fn tracker() -> Tracker {
+        let parts = Parts {
+            hole_diameter_m: HOLE,
+            screw_diameter_m: 0.004,
+            screw_protrusion_m: 0.02,
+        };
+        let rule = InsertionRule {
+            ncc_threshold: 0.6,
+            min_brightening: 0.0625,
+        };
+        Tracker::new(parts, rule)
+    }
+
+    /// Detections of the true holes `truth` as a miscalibrated camera sees them: each off by
+    /// `bias` in B.
+    fn seen(view: &View, truth: &[Vector3<f64>], bias: Vector3<f64>) -> Vec<Detection> {
+        truth
+            .iter()
+            .map(|b| {
+                let b_x = b + bias;
+                Detection {
+                    image_point: view.project(&b_x).unwrap(),
+                    base_position: b_x,
+                    footprint: view.footprint(&b_x, HOLE).unwrap(),
+                }
+            })
+            .collect()
+    }
+
+    fn step(tracker: &mut Tracker, view: &View, detections: &[Detection], sequence: u64) {
+        // A flat grey frame: every patch correlates perfectly, nothing is ever inserted.
+        let pixels = vec![128u8; IMAGE_WIDTH / 2 * IMAGE_HEIGHT / 2];
+        let ctx = FrameContext {
+            view,
+            half: GreyImage {
+                pixels: &pixels,
+                width: IMAGE_WIDTH / 2,
+                height: IMAGE_HEIGHT / 2,
+                stride: IMAGE_WIDTH / 2,
+            },
+            tool: &ToolHull::default(),
+            image_sequence: sequence,
+            tightened_mask: 0,
+        };
+        tracker.update(detections, &ctx);
+    }
+
+    fn position_of(tracker: &Tracker, id: u32) -> Vector3<f64> {
+        tracker
+            .holes()
+            .find(|t| t.id == Some(id))
+            .unwrap()
+            .base_position
+    }
+
+    #[test]
+    fn a_hole_out_of_sight_moves_with_the_drift_of_the_holes_seen() {
+        let view = view_facing_flank(0.25, 0.0, 0.7);
+        let truth: Vec<Vector3<f64>> = (0..4)
+            .map(|i| Vector3::new(-0.045 + 0.03 * i as f64, -0.6, 0.7))
+            .collect();
+        let mut t = tracker();
+        let first = Vector3::new(0.012, 0.0, -0.009);
+        for k in 0..3 {
+            step(&mut t, &view, &seen(&view, &truth, first), k);
+        }
+        let id_of_first = t
+            .holes()
+            .find(|h| (h.base_position - (truth[0] + first)).norm() < 1e-9)
+            .and_then(|h| h.id)
+            .unwrap();
+        // The camera turns: the bias drifts by 6 mm (3/4 of the gate) while hole 0 is unseen.
+        let mut bias = first;
+        for k in 3..15 {
+            bias += Vector3::new(0.0005, 0.0, 0.0);
+            step(&mut t, &view, &seen(&view, &truth[1..], bias), k);
+        }
+        let drifted = position_of(&t, id_of_first);
+        assert!(
+            (drifted - (truth[0] + bias)).norm() < 1e-9,
+            "hole 0 at {drifted}, seen now at {}",
+            truth[0] + bias
+        );
+        // Back in view 6 mm further, it is still the same hole: no new id, no second row.
+        step(&mut t, &view, &seen(&view, &truth, bias), 15);
+        assert_eq!(t.holes().count(), 4);
+        assert!(t.holes().all(|h| h.detected()));
+    }
+
+    #[test]
+    fn one_wrong_detection_does_not_drag_the_table() {
+        let view = view_facing_flank(0.25, 0.0, 0.7);
+        let truth: Vec<Vector3<f64>> = (0..5)
+            .map(|i| Vector3::new(-0.06 + 0.03 * i as f64, -0.6, 0.7))
+            .collect();
+        let mut t = tracker();
+        for k in 0..3 {
+            step(&mut t, &view, &seen(&view, &truth, Vector3::zeros()), k);
+        }
+        // Holes 0-3 seen where they were, hole 4 seen 7 mm off (a screw shaft splitting its
+        // blob, say): the median shift is zero, so the rest of the table stays put.
+        let mut detections = seen(&view, &truth[..4], Vector3::zeros());
+        detections.extend(seen(&view, &truth[4..], Vector3::new(0.007, 0.0, 0.0)));
+        let before: Vec<Vector3<f64>> = (0..5).map(|id| position_of(&t, id)).collect();
+        step(&mut t, &view, &detections[..4], 3);
+        step(&mut t, &view, &detections, 4);
+        for (id, b) in before.iter().enumerate().take(4) {
+            assert!((position_of(&t, id as u32) - b).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_median_of_an_even_count_is_the_mean_of_the_middle_two() {
+        assert_eq!(median(&mut []), None);
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(2.5));
+    }
 }

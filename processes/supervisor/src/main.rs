@@ -19,11 +19,11 @@ struct Args {
     cell: CellArgs,
 }
 
-fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .init();
-    let args = Args::parse();
+fn main() -> std::process::ExitCode {
+    cell_runtime::cli::process_main("cell-supervisor", || run(Args::parse()))
+}
+
+fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let (config, ipc) = args.cell.load()?;
     let node = CellNode::create("supervisor", &ipc)?;

@@ -25,17 +25,8 @@ struct Args {
     cell: CellArgs,
 }
 
-fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("cell-world-sim: error: {e:#}");
-        std::process::exit(2);
-    }
+fn main() -> std::process::ExitCode {
+    cell_runtime::cli::process_main("cell-world-sim", || run(Args::parse()))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

@@ -7,15 +7,10 @@ use crate::contact::{
 use crate::operator::{HandState, Operator, OperatorBuildError};
 use crate::robot::{JointCommand, RobotEvents, RobotSim, RobotSimParams};
 use nalgebra::Vector3;
-use shared_types::config::{CellConfig, PoseConfig};
-use shared_types::robot::{JointVector, Lwr4, Pose, JOINTS};
+use shared_types::config::CellConfig;
+use shared_types::robot::{JointVector, Lwr4, JOINTS};
 use shared_types::samples::{contact, HoleState, RobotState, TruthHole, WorldTruth};
 use shared_types::scenario::Scenario;
-
-/// `a_T_b` from its config form (rotation rows, translation) [m].
-pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    p.to_pose()
-}
 
 /// Why a scenario cannot be simulated with a cell config.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -106,7 +101,7 @@ impl WorldSim {
         let params = RobotSimParams::lwr4(watchdog_ns);
         let start = JointVector::from(scenario.robot.start_q);
         check_start(&start, &params)?;
-        let e_t_tool = pose_from_config(&config.calibration.tool_in_flange);
+        let e_t_tool = config.calibration.tool_in_flange.to_pose();
         let axis = e_t_tool.rotation * Vector3::z();
         let tool_length_m = e_t_tool.translation.vector.dot(&axis);
         if tool_length_m <= 0.0 {
@@ -126,7 +121,7 @@ impl WorldSim {
         let lwr = Lwr4 {
             limits: params.limits,
             e_t_tool,
-            e_t_c: pose_from_config(&scenario.truth.camera_in_flange),
+            e_t_c: scenario.truth.camera_in_flange.to_pose(),
         };
         let mut world = WorldSim {
             robot: RobotSim::new(params, &start),

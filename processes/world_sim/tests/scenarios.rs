@@ -3,7 +3,6 @@
 
 mod common;
 
-use cell_world_sim::world::pose_from_config;
 use cell_world_sim::WorldSim;
 use common::*;
 use nalgebra::Vector3;
@@ -81,7 +80,7 @@ fn seeds_layouts_and_scripts_differ_between_scenarios() {
 fn every_start_pose_faces_the_flank_comfortably() {
     let cell = cell();
     let robot = Lwr4 {
-        e_t_tool: pose_from_config(&cell.calibration.tool_in_flange),
+        e_t_tool: cell.calibration.tool_in_flange.to_pose(),
         ..Lwr4::default()
     };
     for (name, s) in scenarios() {
@@ -118,7 +117,7 @@ fn every_start_pose_faces_the_flank_comfortably() {
 #[test]
 fn every_hole_is_reachable_with_the_tool_on_its_screw_tip() {
     let cell = cell();
-    let e_t_tool = pose_from_config(&cell.calibration.tool_in_flange);
+    let e_t_tool = cell.calibration.tool_in_flange.to_pose();
     let limits = JointLimits::lwr4();
     for (name, s) in scenarios() {
         let start = JointVector::from(s.robot.start_q);

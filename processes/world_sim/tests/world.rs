@@ -7,7 +7,6 @@ mod common;
 use bytemuck::Zeroable;
 use cell_world_sim::contact::{ContactKind, ContactWith};
 use cell_world_sim::robot::JointCommand;
-use cell_world_sim::world::pose_from_config;
 use cell_world_sim::{WorldEvents, WorldSim};
 use common::*;
 use nalgebra::Vector3;
@@ -100,7 +99,7 @@ fn three_screws() -> Scenario {
 
 /// Joint positions that put the tool tip at `tip` facing the flank.
 fn joints_for_tip(tip: Vector3<f64>, seed: &JointVector) -> JointVector {
-    let e_t_tool: Pose = pose_from_config(&cell().calibration.tool_in_flange);
+    let e_t_tool: Pose = cell().calibration.tool_in_flange.to_pose();
     let (q, err) = ik(&flange_for_tip(&tip, &e_t_tool), seed);
     assert!(err < 1e-9);
     q

@@ -65,6 +65,8 @@ enum Command {
 enum EvalCommand {
     /// Screw vision: hole recall, insertion delay, false insertions, position error.
     Vision(vision::EvalVisionArgs),
+    /// Screw vision re-run on a recorded run's camera images, scored against its world/truth.
+    Recording(vision::EvalRecordingArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -103,6 +105,7 @@ fn main() {
         Command::Bench(BenchCommand::Tap(args)) => cell_recorder::bench::run(args),
         Command::Bench(BenchCommand::Vision(args)) => vision::bench(args),
         Command::Eval(EvalCommand::Vision(args)) => vision::eval(args),
+        Command::Eval(EvalCommand::Recording(args)) => vision::eval_recording(args),
         Command::Tap(args) => cell_recorder::tap::run(args),
         Command::Plot(args) => cell_recorder::plot::run(args),
         Command::Replay(args) => cell_recorder::replay::run(args),

@@ -104,3 +104,77 @@ pub fn bench(args: BenchVisionArgs) -> Result<i32> {
     }
     Ok(0)
 }
+
+/// Arguments of `cell eval recording`.
+#[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  cell run --scenario deploy/scenarios/calibration_error.toml --out out/cal\n  \
+cell eval recording out/cal/cell.mcap --json\n\n\
+Needs the raw camera/image, controller/status and world/truth channels (a simulated run recorded \
+by `cell tap`). Exit code 1 when an insertion was missed or falsely seen."
+)]
+pub struct EvalRecordingArgs {
+    /// The recording.
+    #[arg(value_name = "FILE.mcap")]
+    mcap: PathBuf,
+    /// The cell config the run used (its coarse calibration and `[vision]`).
+    #[arg(long, default_value = "deploy/config/cell.toml")]
+    config: PathBuf,
+    /// Print one JSON line.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Re-runs screw vision on a recording and scores it; exit code 1 on a missed or false
+/// insertion.
+pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
+    use cell_recorder::read::{decode, for_each_raw, require_streams};
+    use cell_screw_vision::eval::recording::RecordingScore;
+    use shared_types::samples::{CameraImage, ControllerStatus, WorldTruth};
+    use shared_types::streams::{CAMERA_IMAGE, CONTROLLER_STATUS, WORLD_TRUTH};
+
+    let config: CellConfig = cell_runtime::config::load(&args.config)?;
+    let names = [
+        CAMERA_IMAGE.spec.name,
+        CONTROLLER_STATUS.spec.name,
+        WORLD_TRUTH.spec.name,
+    ];
+    let mut score = RecordingScore::new(cell_screw_vision::ScrewVision::new(&config)?);
+    let mut truth: Option<Box<WorldTruth>> = None;
+    let mut tightened_mask = 0u64;
+    let mut image: Box<CameraImage> = bytemuck::zeroed_box();
+    let summary = for_each_raw::<anyhow::Error>(&args.mcap, &|t| names.contains(&t), |raw| {
+        match raw.spec.name {
+            n if n == WORLD_TRUTH.spec.name => {
+                truth = Some(Box::new(decode::<WorldTruth>(&raw)));
+            }
+            n if n == CONTROLLER_STATUS.spec.name => {
+                tightened_mask = decode::<ControllerStatus>(&raw).tightened_mask;
+            }
+            _ => {
+                let Some(truth) = truth.as_deref() else {
+                    return Ok(()); // nothing to score against yet
+                };
+                bytemuck::bytes_of_mut(image.as_mut()).copy_from_slice(raw.data);
+                score.image(raw.log_time, &image, tightened_mask, truth)?;
+                let frames = score.frames();
+                if frames.is_multiple_of(300) {
+                    eprintln!("eval recording: {frames} images");
+                }
+            }
+        }
+        Ok(())
+    })?;
+    require_streams(&args.mcap, &summary, &names)?;
+    let e = score.finish();
+    if args.json {
+        println!("{}", serde_json::to_string(&e)?);
+    } else {
+        println!("{e:#?}");
+    }
+    Ok(if e.missed.is_empty() && e.false_insertions.is_empty() {
+        0
+    } else {
+        1
+    })
+}

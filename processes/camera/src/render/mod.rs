@@ -56,11 +56,6 @@ const FLICKER_WAVES: [(f64, f64); 2] = [(0.5, 0.7), (1.7, 0.3)];
 /// Tolerance on a truth hole's distance from the scenario's flank plane [m].
 const HOLE_ON_FLANK_TOLERANCE_M: f64 = 1e-3;
 
-/// Converts a calibration entry to a pose `a_T_b`.
-pub fn pose_from_config(p: &PoseConfig) -> Pose {
-    p.to_pose()
-}
-
 /// What the renderer needs to know about the world that does not change during a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RenderSetup {
@@ -190,8 +185,8 @@ impl SimRenderer {
             rng.random_range(0.0..core::f64::consts::TAU),
         ];
         let robot = Lwr4 {
-            e_t_c: pose_from_config(&setup.camera_in_flange),
-            e_t_tool: pose_from_config(&setup.tool_in_flange),
+            e_t_c: setup.camera_in_flange.to_pose(),
+            e_t_tool: setup.tool_in_flange.to_pose(),
             ..Lwr4::default()
         };
         Ok(SimRenderer {

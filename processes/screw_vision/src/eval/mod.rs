@@ -13,6 +13,7 @@
 //! - **position error**: for scenes with true calibration, the distance between a detected
 //!   row's base position and the true hole centre [mm].
 
+pub mod recording;
 pub mod scenes;
 pub mod trajectory;
 

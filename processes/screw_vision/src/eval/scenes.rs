@@ -7,7 +7,7 @@
 
 use super::trajectory::{flange_facing, reach, SineSweep, SEED_Q};
 use super::EvalError;
-use crate::geometry::{pose_from_config, CameraModel, ToolHull};
+use crate::geometry::{CameraModel, ToolHull};
 use crate::track::{spot_of, Parts};
 use nalgebra::{Rotation3, Vector3};
 use shared_types::config::{CellConfig, PoseConfig};
@@ -235,7 +235,7 @@ pub fn file_scene(
 }
 
 fn rotate(p: &PoseConfig, r: &Rotation3<f64>) -> PoseConfig {
-    let m = pose_from_config(p).rotation * r;
+    let m = p.to_pose().rotation * r;
     let mut out = *p;
     for i in 0..3 {
         for j in 0..3 {
@@ -290,8 +290,8 @@ fn scene_for(
 pub fn truth_model(config: &CellConfig, scenario: &Scenario) -> CameraModel {
     CameraModel {
         robot: Lwr4 {
-            e_t_c: pose_from_config(&scenario.truth.camera_in_flange),
-            e_t_tool: pose_from_config(&config.calibration.tool_in_flange),
+            e_t_c: scenario.truth.camera_in_flange.to_pose(),
+            e_t_tool: config.calibration.tool_in_flange.to_pose(),
             ..Lwr4::default()
         },
         intrinsics: (&scenario.truth.camera).into(),

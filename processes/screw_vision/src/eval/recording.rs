@@ -1,0 +1,254 @@
+//! Screw vision re-run on a recorded cell run and scored against its `world/truth`: the
+//! insertions it saw that were not there and the ones it missed, with their times. A recorded
+//! run has the camera motion, lighting and calibration error of a real session, which the
+//! rendered dataset only approximates.
+//!
+//! A table row is matched to the true hole nearest its base position. A coarse calibration
+//! biases every row by about the same vector (a few mm to cm), far less than half a pitch, so
+//! the nearest hole is the right one; a bias of half a pitch would make this scoring wrong.
+//!
+//! The tightened mask comes from the recorded `controller/status`: where the recorded cell
+//! tightened a hole its vision had wrongly flagged, the replay cannot see a later real screw in
+//! that hole either, and reports it missed.
+
+use crate::track::Content;
+use crate::{ScrewVision, VisionError};
+use nalgebra::Vector3;
+use shared_types::samples::{CameraImage, HoleState, WorldTruth};
+
+/// One insertion event the replayed vision got wrong or right.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct InsertionEvent {
+    /// Time of the image [s] from the first image.
+    pub t_s: f64,
+    /// The true hole.
+    pub hole: u32,
+    /// The table row's id, when there is one.
+    pub vision_id: Option<u32>,
+}
+
+/// What the replay found.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
+pub struct RecordingEval {
+    /// Images processed.
+    pub frames: usize,
+    /// Images rejected by the pipeline (bad frames).
+    pub rejected_frames: usize,
+    /// True insertions seen in `world/truth`.
+    pub insertions: usize,
+    /// Insertions detected, with the time of detection.
+    pub detected: Vec<InsertionEvent>,
+    /// True insertions never detected before the hole was tightened or the run ended.
+    pub missed: Vec<InsertionEvent>,
+    /// Rows turning Inserted while their true hole was empty.
+    pub false_insertions: Vec<InsertionEvent>,
+    /// Largest delay from the true insertion to its detection [s].
+    pub detect_delay_s_max: f64,
+}
+
+/// Feeds recorded images to a [`ScrewVision`] and scores its table against the truth.
+#[derive(Debug)]
+pub struct RecordingScore {
+    vision: ScrewVision,
+    eval: RecordingEval,
+    t0_ns: Option<u64>,
+    /// Per true hole: the time its screw went in, until detected or tightened.
+    pending: Vec<Option<f64>>,
+    truth_state: Vec<u32>,
+    /// Vision ids already counted as inserted.
+    counted: u64,
+}
+
+impl RecordingScore {
+    /// A scorer running `vision` (built from the run's config).
+    pub fn new(vision: ScrewVision) -> RecordingScore {
+        RecordingScore {
+            vision,
+            eval: RecordingEval::default(),
+            t0_ns: None,
+            pending: Vec::new(),
+            truth_state: Vec::new(),
+            counted: 0,
+        }
+    }
+
+    /// Runs one recorded image, published at `log_time_ns`, with the controller's tightened
+    /// mask and the newest truth at that time.
+    pub fn image(
+        &mut self,
+        log_time_ns: u64,
+        image: &CameraImage,
+        tightened_mask: u64,
+        truth: &WorldTruth,
+    ) -> Result<(), VisionError> {
+        let t0 = *self.t0_ns.get_or_insert(log_time_ns);
+        let t = log_time_ns.saturating_sub(t0) as f64 * 1e-9;
+        self.follow_truth(t, truth);
+        self.eval.frames += 1;
+        if let Err(e) = self.vision.step(image, tightened_mask) {
+            return match e {
+                VisionError::Frame(_) => {
+                    self.eval.rejected_frames += 1;
+                    Ok(())
+                }
+                other => Err(other),
+            };
+        }
+        let holes = &truth.holes[..(truth.hole_count as usize).min(truth.holes.len())];
+        for track in self.vision.tracker().holes() {
+            let (Some(id), Content::Inserted { .. }) = (track.id, track.content) else {
+                continue;
+            };
+            if id >= 64 || self.counted & (1 << id) != 0 {
+                continue;
+            }
+            self.counted |= 1 << id;
+            let Some(hole) = nearest(holes, &track.base_position) else {
+                continue;
+            };
+            let event = InsertionEvent {
+                t_s: t,
+                hole: holes[hole].id,
+                vision_id: Some(id),
+            };
+            match self.pending.get_mut(hole).and_then(Option::take) {
+                Some(since) => {
+                    self.eval.detect_delay_s_max = self.eval.detect_delay_s_max.max(t - since);
+                    self.eval.detected.push(event);
+                }
+                None if holes[hole].state == HoleState::Empty as u32 => {
+                    self.eval.false_insertions.push(event)
+                }
+                // Inserted before the vision ever saw it empty, or seen twice: not false.
+                None => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Images processed so far.
+    pub fn frames(&self) -> usize {
+        self.eval.frames
+    }
+
+    /// Ends the replay: insertions still pending are missed.
+    pub fn finish(mut self) -> RecordingEval {
+        for (hole, since) in self.pending.iter().enumerate() {
+            if let Some(t) = since {
+                self.eval.missed.push(InsertionEvent {
+                    t_s: *t,
+                    hole: hole as u32,
+                    vision_id: None,
+                });
+            }
+        }
+        self.eval
+    }
+
+    fn follow_truth(&mut self, t: f64, truth: &WorldTruth) {
+        let n = (truth.hole_count as usize).min(truth.holes.len());
+        self.pending.resize(n, None);
+        self.truth_state.resize(n, HoleState::Empty as u32);
+        for (i, h) in truth.holes[..n].iter().enumerate() {
+            let before = self.truth_state[i];
+            if before == HoleState::Empty as u32 && h.state == HoleState::Inserted as u32 {
+                self.eval.insertions += 1;
+                self.pending[i] = Some(t);
+            }
+            if h.state == HoleState::Tightened as u32 {
+                if let Some(since) = self.pending[i].take() {
+                    self.eval.missed.push(InsertionEvent {
+                        t_s: since,
+                        hole: h.id,
+                        vision_id: None,
+                    });
+                }
+            }
+            self.truth_state[i] = h.state;
+        }
+    }
+}
+
+fn nearest(holes: &[shared_types::samples::TruthHole], p: &Vector3<f64>) -> Option<usize> {
+    holes
+        .iter()
+        .map(|h| (Vector3::from(h.position) - p).norm())
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::cell_config;
+    use shared_types::samples::{encoding, TruthHole, IMAGE_HEIGHT, IMAGE_WIDTH};
+
+    fn black_image(sequence: u64) -> Box<CameraImage> {
+        let mut image: Box<CameraImage> = bytemuck::zeroed_box();
+        image.header.sequence = sequence;
+        image.width = IMAGE_WIDTH as u32;
+        image.height = IMAGE_HEIGHT as u32;
+        image.stride = IMAGE_WIDTH as u32;
+        image.encoding = encoding::MONO8;
+        image.q_at_capture = [0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0];
+        image
+    }
+
+    fn truth(states: &[HoleState]) -> WorldTruth {
+        let mut t: WorldTruth = bytemuck::Zeroable::zeroed();
+        t.hole_count = states.len() as u32;
+        for (i, s) in states.iter().enumerate() {
+            t.holes[i] = TruthHole {
+                position: [0.05 * i as f64, -0.6, 0.7],
+                state: *s as u32,
+                id: i as u32,
+            };
+        }
+        t
+    }
+
+    #[test]
+    fn an_insertion_the_camera_never_shows_is_missed_at_its_time() {
+        let mut score = RecordingScore::new(ScrewVision::new(&cell_config()).unwrap());
+        let (empty, inserted) = (HoleState::Empty, HoleState::Inserted);
+        let ns = 33_000_000u64;
+        for k in 0..10u64 {
+            let states = if k < 4 {
+                [empty, empty]
+            } else {
+                [empty, inserted]
+            };
+            score
+                .image(k * ns, &black_image(k), 0, &truth(&states))
+                .unwrap();
+        }
+        // Tightened without ever being seen: missed at once, not again at the end.
+        score
+            .image(
+                10 * ns,
+                &black_image(10),
+                0,
+                &truth(&[empty, HoleState::Tightened]),
+            )
+            .unwrap();
+        let e = score.finish();
+        assert_eq!((e.frames, e.insertions), (11, 1));
+        assert!(e.detected.is_empty() && e.false_insertions.is_empty());
+        assert_eq!(e.missed.len(), 1, "{e:?}");
+        assert_eq!(e.missed[0].hole, 1);
+        assert!((e.missed[0].t_s - 4.0 * 0.033).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_rejected_frame_is_counted_and_scores_nothing() {
+        let mut score = RecordingScore::new(ScrewVision::new(&cell_config()).unwrap());
+        let mut bad = black_image(0);
+        bad.q_at_capture[2] = f64::NAN;
+        score
+            .image(0, &bad, 0, &truth(&[HoleState::Empty]))
+            .unwrap();
+        let e = score.finish();
+        assert_eq!((e.frames, e.rejected_frames), (1, 1));
+    }
+}
