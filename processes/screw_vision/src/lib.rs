@@ -31,6 +31,7 @@
 #![warn(missing_docs)]
 
 pub mod detect;
+pub mod drift;
 pub mod eval;
 pub mod geometry;
 pub mod patch;

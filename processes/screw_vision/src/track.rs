@@ -6,10 +6,11 @@
 //!   A scenario grid has a pitch of at least two diameters (`shared_types::scenario`), so a
 //!   detection within one diameter of a hole is more than one diameter from every other hole.
 //! - **Drift.** A coarse E_T_C puts every hole off in B by a bias that changes as the camera
-//!   turns (several mm over a sweep of the arm), much the same for all holes in one view. Each
-//!   image, the empty holes not seen move by the median shift of the matched empty holes, so
-//!   a hole back in view is looked for where it now appears, not where it appeared when last
-//!   seen. A hole holding a screw keeps the position measured before the screw went in.
+//!   turns ([`crate::drift`]). Each hole keeps a map position; each image fits the affine map
+//!   from the map to its measured empty holes, and every hole it does not measure (out of
+//!   view, occluded, holding a screw) is placed where this view would measure it. So a hole
+//!   back in view is looked for where it now appears, and the screw SA servoes onto is where
+//!   the current image would put it, not where an earlier view did.
 //! - **New holes** start tentative and get an id once seen in two consecutive frames, so a speck
 //!   of noise never becomes a hole. A detection nearer than 1.5 diameters to a known hole never
 //!   starts one (a screw's shaft can split or shift a hole's blob).
@@ -24,6 +25,7 @@
 //!   screw spoils the blob, so the position is frozen and the image point is predicted from it.
 
 use crate::detect::Detection;
+use crate::drift::{FitRule, ViewDrift};
 use crate::geometry::{ToolHull, View};
 use crate::patch::{GreyImage, Patch, Spot, PATCH_DIAMETERS};
 use nalgebra::{Vector2, Vector3};
@@ -97,8 +99,10 @@ struct Suspect {
 pub struct Track {
     /// Stable id, or `None` while tentative.
     pub id: Option<u32>,
-    /// Centre in B [m].
+    /// Centre in B as the current image sees it [m].
     pub base_position: Vector3<f64>,
+    /// Centre in the table's map frame ([`crate::drift`]) [m].
+    map_position: Vector3<f64>,
     /// Last image point [px].
     pub image_point: Vector2<f64>,
     /// Projected hole diameter at the last look [px].
@@ -124,10 +128,11 @@ pub struct Track {
 }
 
 impl Track {
-    fn new(d: &Detection) -> Track {
+    fn new(d: &Detection, drift: &ViewDrift) -> Track {
         Track {
             id: None,
             base_position: d.base_position,
+            map_position: drift.invert(&d.base_position).unwrap_or(d.base_position),
             image_point: d.image_point,
             diameter_px: d.footprint.diameter,
             content: Content::Empty,
@@ -183,8 +188,12 @@ pub struct Tracker {
     next_id: u32,
     pairs: Vec<(f64, usize, usize)>,
     claimed: Vec<bool>,
-    /// This image's shifts of matched empty holes, one axis at a time (for the median).
-    shifts: [Vec<f64>; 3],
+    /// The map-to-view drift of the last image.
+    drift: ViewDrift,
+    /// This image's (map, measured) positions of matched empty holes.
+    fit_pairs: Vec<(Vector3<f64>, Vector3<f64>)>,
+    /// Scratch for the drift fit's medians.
+    fit_scratch: [Vec<f64>; 3],
     patch: Patch,
 }
 
@@ -198,7 +207,9 @@ impl Tracker {
             next_id: 0,
             pairs: Vec::with_capacity(MAX_TRACKS * crate::detect::MAX_DETECTIONS),
             claimed: Vec::with_capacity(crate::detect::MAX_DETECTIONS),
-            shifts: std::array::from_fn(|_| Vec::with_capacity(MAX_TRACKS)),
+            drift: ViewDrift::default(),
+            fit_pairs: Vec::with_capacity(MAX_TRACKS),
+            fit_scratch: std::array::from_fn(|_| Vec::with_capacity(MAX_TRACKS)),
             patch: Patch::default(),
         }
     }
@@ -244,9 +255,7 @@ impl Tracker {
         for t in self.tracks.iter_mut() {
             t.matched = false;
         }
-        for axis in self.shifts.iter_mut() {
-            axis.clear();
-        }
+        self.fit_pairs.clear();
         for &(_, ti, di) in &self.pairs {
             let t = &mut self.tracks[ti];
             if t.matched || self.claimed[di] {
@@ -256,10 +265,7 @@ impl Tracker {
             self.claimed[di] = true;
             let d = &detections[di];
             if t.content == Content::Empty {
-                let shift = d.base_position - t.base_position;
-                for (axis, v) in self.shifts.iter_mut().zip(shift.iter()) {
-                    axis.push(*v);
-                }
+                self.fit_pairs.push((t.map_position, d.base_position));
                 t.base_position = d.base_position;
             }
             t.hits += 1;
@@ -270,21 +276,22 @@ impl Tracker {
         }
     }
 
-    /// Moves every empty hole not measured in this image by the median shift of those
-    /// measured. A hole holding a screw keeps the position measured before the screw went in:
-    /// SA servoes onto it, and E,sa_T_E* (eq. 26) was taught with positions measured that way,
-    /// from the view HA gives when the operator inserts a screw.
+    /// Fits this image's drift and places every hole it did not measure accordingly.
     fn follow_drift(&mut self) {
-        let mut drift = Vector3::zeros();
-        for (d, axis) in drift.iter_mut().zip(self.shifts.iter_mut()) {
-            let Some(m) = median(axis) else {
-                return; // no empty hole matched: nothing says how the view moved
-            };
-            *d = m;
+        let rule = FitRule {
+            // A detection is matched within a diameter; a wrong match is off by more than a
+            // radius from the others' common shift.
+            inlier_radius: self.parts.hole_diameter_m / 2.0,
+            min_spread: self.parts.hole_diameter_m,
+        };
+        if let Some(drift) =
+            ViewDrift::fit(&self.fit_pairs, &self.drift, &rule, &mut self.fit_scratch)
+        {
+            self.drift = drift;
         }
         for t in self.tracks.iter_mut() {
-            if t.content == Content::Empty && !t.matched {
-                t.base_position += drift;
+            if !(t.matched && t.content == Content::Empty) {
+                t.base_position = self.drift.apply(&t.map_position);
             }
         }
     }
@@ -300,7 +307,7 @@ impl Tracker {
                 .iter()
                 .any(|t| (t.base_position - d.base_position).norm() < exclusion);
             if !near_known {
-                self.tracks.push(Track::new(d));
+                self.tracks.push(Track::new(d, &self.drift));
             }
         }
     }
@@ -417,20 +424,6 @@ impl Suspect {
 
 fn in_image(p: &Vector2<f64>) -> bool {
     p.x >= 0.0 && p.y >= 0.0 && p.x <= IMAGE_WIDTH as f64 && p.y <= IMAGE_HEIGHT as f64
-}
-
-/// The median of `values` (reordered), `None` when empty.
-fn median(values: &mut [f64]) -> Option<f64> {
-    let n = values.len();
-    if n == 0 {
-        return None;
-    }
-    values.sort_unstable_by(f64::total_cmp);
-    Some(if n % 2 == 1 {
-        values[n / 2]
-    } else {
-        (values[n / 2 - 1] + values[n / 2]) / 2.0
-    })
 }
 
 #[cfg(test)]
@@ -550,12 +543,5 @@ mod tests {
         for (id, b) in before.iter().enumerate().take(4) {
             assert!((position_of(&t, id as u32) - b).norm() < 1e-9);
         }
-    }
-
-    #[test]
-    fn the_median_of_an_even_count_is_the_mean_of_the_middle_two() {
-        assert_eq!(median(&mut []), None);
-        assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(2.5));
     }
 }
