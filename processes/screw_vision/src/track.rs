@@ -78,10 +78,11 @@ impl InsertionRule {
         now - reference >= self.min_brightening * (1.0 - reference).max(0.1)
     }
 
-    /// Twice the rise: for looks from different viewpoints, whose levels differ a little even
-    /// for an unchanged hole.
+    /// Four times the rise, the whole area fraction a screw's tip covers head-on: for looks
+    /// from different viewpoints, with no NCC between them, whose levels differ even for an
+    /// unchanged hole (the tool beside it, a prediction off under a coarse calibration).
     fn much_brighter(&self, reference: f64, now: f64) -> bool {
-        now - reference >= 2.0 * self.min_brightening * (1.0 - reference).max(0.1)
+        now - reference >= 4.0 * self.min_brightening * (1.0 - reference).max(0.1)
     }
 }
 
