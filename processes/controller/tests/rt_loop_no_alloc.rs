@@ -16,6 +16,15 @@ use shared_types::streams;
 #[global_allocator]
 static ALLOCATOR: AllocDisabler = AllocDisabler;
 
+/// Removes the test's shared-memory files once its nodes (declared later) are gone.
+struct ShmCleanup(IpcSettings);
+
+impl Drop for ShmCleanup {
+    fn drop(&mut self) {
+        let _ = cell_runtime::node::remove_shared_memory(&self.0);
+    }
+}
+
 #[test]
 fn ten_thousand_rt_ticks_do_not_allocate() {
     let dir = tempfile::tempdir().unwrap();
@@ -24,6 +33,7 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
         &format!("na{}_", std::process::id()),
     )
     .unwrap();
+    let _shm = ShmCleanup(ipc.clone());
     let node = CellNode::create("controller", &ipc).unwrap();
     let peers = CellNode::create("peers", &ipc).unwrap();
     let mut state_out = peers.publisher(&streams::ROBOT_STATE).unwrap();

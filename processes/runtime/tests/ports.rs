@@ -8,11 +8,28 @@ use shared_types::streams;
 use shared_types::validate::SampleError;
 use std::time::Duration;
 
-fn isolated(test: &str) -> (tempfile::TempDir, IpcSettings) {
+/// A test's root directory; on drop (after the test's nodes, declared later) it removes the
+/// test's shared-memory files too, so no run leaves iceoryx2 state in /dev/shm.
+struct Isolated {
+    _dir: tempfile::TempDir,
+    settings: IpcSettings,
+}
+
+impl Drop for Isolated {
+    fn drop(&mut self) {
+        let _ = cell_runtime::node::remove_shared_memory(&self.settings);
+    }
+}
+
+fn isolated(test: &str) -> (Isolated, IpcSettings) {
     let dir = tempfile::tempdir().unwrap();
     let prefix = format!("t{}_{}", std::process::id(), test);
     let settings = IpcSettings::new(dir.path().to_str().unwrap(), &prefix).unwrap();
-    (dir, settings)
+    let guard = Isolated {
+        _dir: dir,
+        settings: settings.clone(),
+    };
+    (guard, settings)
 }
 
 fn fill_state(q0: f64) -> impl FnOnce(&mut RobotState) {
