@@ -11,6 +11,7 @@ mod install;
 mod launcher;
 mod probe;
 mod rearm;
+mod recording_plot;
 mod render;
 mod vision;
 

@@ -109,7 +109,7 @@ pub fn bench(args: BenchVisionArgs) -> Result<i32> {
 #[derive(Debug, clap::Args)]
 #[command(
     after_help = "Example:\n  cell run --scenario deploy/scenarios/calibration_error.toml --out out/cal\n  \
-cell eval recording out/cal/cell.mcap --json\n\n\
+cell eval recording out/cal/cell.mcap --json --plot out/cal/vision.png\n\n\
 Needs the raw camera/image, controller/status and world/truth channels (a simulated run recorded \
 by `cell tap`). Exit code 1 when an insertion was missed or falsely seen."
 )]
@@ -123,6 +123,9 @@ pub struct EvalRecordingArgs {
     /// Print one JSON line.
     #[arg(long)]
     json: bool,
+    /// Also draw the timeline (true insertions, detections, misses, false insertions) here.
+    #[arg(long, value_name = "FILE.png")]
+    plot: Option<PathBuf>,
 }
 
 /// Re-runs screw vision on a recording and scores it; exit code 1 on a missed or false
@@ -167,6 +170,10 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     })?;
     require_streams(&args.mcap, &summary, &names)?;
     let e = score.finish();
+    if let Some(png) = &args.plot {
+        crate::recording_plot::timeline(png, &e)?;
+        eprintln!("eval recording: timeline in {}", png.display());
+    }
     if args.json {
         println!("{}", serde_json::to_string(&e)?);
     } else {

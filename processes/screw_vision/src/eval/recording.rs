@@ -36,6 +36,8 @@ pub struct RecordingEval {
     pub rejected_frames: usize,
     /// True insertions seen in `world/truth`.
     pub insertions: usize,
+    /// Each true insertion: when `world/truth` first showed the screw, and the hole.
+    pub true_insertions: Vec<InsertionEvent>,
     /// Insertions detected, with the time of detection.
     pub detected: Vec<InsertionEvent>,
     /// True insertions never detected before the hole was tightened or the run ended.
@@ -153,6 +155,11 @@ impl RecordingScore {
             let before = self.truth_state[i];
             if before == HoleState::Empty as u32 && h.state == HoleState::Inserted as u32 {
                 self.eval.insertions += 1;
+                self.eval.true_insertions.push(InsertionEvent {
+                    t_s: t,
+                    hole: h.id,
+                    vision_id: None,
+                });
                 self.pending[i] = Some(t);
             }
             if h.state == HoleState::Tightened as u32 {
