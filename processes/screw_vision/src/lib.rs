@@ -3,7 +3,8 @@
 //! Each camera image goes through [`ScrewVision::step`]: hole detection (Sobel, erosion,
 //! connected components; [`detect`]), projection of each centroid into frame B through the
 //! image's `q_at_capture`, the coarse E_T_C and the known flank plane ([`geometry`]), the hole
-//! table with stable ids ([`track`]) and insertion detection by the normalised correlation of
+//! table with stable ids ([`track`]), kept consistent with each view under a coarse calibration
+//! by an affine drift fit ([`drift`]), and insertion detection by the normalised correlation of
 //! hole patches between consecutive images ([`patch`]). [`ScrewVision::write_table`] fills the
 //! `vision/screws` sample. The library opens no port, reads no clock and no file.
 //!
