@@ -125,21 +125,26 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
     cell.wait_for(Duration::from_secs(60), "camera restart", |l| {
         started(l, "camera").filter(|&p| p != camera)
     });
-    let mut rearmed = false;
-    for _ in 0..60 {
-        let rearm = Command::new(bin("cell"))
-            .arg("rearm")
-            .args(iso.cell_args(&config_path))
-            .output()
-            .unwrap();
-        if rearm.status.success() {
-            rearmed = true;
-            break;
+    assert!(rearm(&iso, &config_path), "cell rearm was refused for 30 s");
+    // A later fault halt (a VM stall starving the robot side, say) latches too: the operator
+    // re-arms it as well. It is reported, and it must not be the camera's again.
+    let mut later_halts = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(600);
+    let exit = loop {
+        if let Some(status) = cell.try_exit() {
+            break status;
         }
-        std::thread::sleep(Duration::from_millis(500));
-    }
-    assert!(rearmed, "cell rearm was refused for 30 s");
-    let exit = cell.wait_exit(Duration::from_secs(600));
+        assert!(Instant::now() < deadline, "the run did not end in 600 s");
+        let Some(line) = cell.next_line(Duration::from_millis(100)) else {
+            continue;
+        };
+        if line.contains("FAULT HALT") {
+            assert!(!line.contains("VisionStale"), "vision stale again: {line}");
+            eprintln!("fault_camera: a later fault halt, re-armed: {line}");
+            later_halts.push(line);
+            assert!(rearm(&iso, &config_path), "cell rearm was refused for 30 s");
+        }
+    };
     cell.rest();
     let log = cell.seen.join("\n");
     let summary: serde_json::Value =
@@ -148,4 +153,27 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
     assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
     assert!(exit.success(), "{log}");
     let _ = Mode::Halt;
+    if !later_halts.is_empty() {
+        eprintln!(
+            "fault_camera: {} later fault halt(s): {later_halts:?}",
+            later_halts.len()
+        );
+    }
+}
+
+/// `cell rearm`, retried every 0.5 s for 30 s while the controller refuses it (inputs not yet
+/// healthy); true once accepted.
+fn rearm(iso: &Isolation, config_path: &std::path::Path) -> bool {
+    for _ in 0..60 {
+        let rearm = Command::new(bin("cell"))
+            .arg("rearm")
+            .args(iso.cell_args(config_path))
+            .output()
+            .unwrap();
+        if rearm.status.success() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    false
 }

@@ -168,6 +168,18 @@ impl Proc {
         }
     }
 
+    /// The child's exit status if it has exited (reaped), else `None`.
+    pub fn try_exit(&mut self) -> Option<ExitStatus> {
+        self.child.as_mut().unwrap().try_wait().unwrap()
+    }
+
+    /// The next line within `timeout`, if one came (kept in `seen` too).
+    pub fn next_line(&mut self, timeout: Duration) -> Option<String> {
+        let line = self.lines.recv_timeout(timeout).ok()?;
+        self.seen.push(line.clone());
+        Some(line)
+    }
+
     /// Drains the remaining lines after the child exited.
     pub fn rest(&mut self) -> Vec<String> {
         let rest: Vec<String> = self.lines.try_iter().collect();

@@ -58,17 +58,25 @@ impl CellArgs {
 /// The `main` of every cell process: logs to stderr (`RUST_LOG`, default `info`), runs `run`,
 /// and on an error prints `NAME: error: ...` with its causes and exits with code 2, so a
 /// launcher or systemd sees a failed start the same way for every process.
+///
+/// Log lines go through a writer thread (tracing-appender, lossy when its buffer is full): a
+/// log call never blocks the caller on stderr. Redirected to a file under heavy write-back, a
+/// synchronous write stalled world_sim's 1 kHz loop for over 40 ms, so the controller rightly
+/// halted on a stale robot/state. The writer is flushed before the process exits.
 pub fn process_main(
     name: &str,
     run: impl FnOnce() -> anyhow::Result<()>,
 ) -> std::process::ExitCode {
+    let (writer, flush_on_exit) = tracing_appender::non_blocking(std::io::stderr());
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
-        .with_writer(std::io::stderr)
+        .with_writer(writer)
         .init();
-    match run() {
+    let result = run();
+    drop(flush_on_exit);
+    match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("{name}: error: {e:#}");
