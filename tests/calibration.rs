@@ -35,15 +35,8 @@ fn the_taught_approach_seats_the_tool_on_every_screw() {
         &calibrated,
         Duration::from_secs(600),
     );
-    let (summary, log) = (&run.summary, &run.log);
-    assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
-    assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
-    for offset in summary["final_offsets_mm"].as_array().unwrap() {
-        assert!(
-            offset.as_f64().unwrap() <= 2.0,
-            "offset {offset} mm\n{summary}"
-        );
-    }
+    let log = &run.log;
+    run.assert_all_touched(3, 2.0);
     assert!(
         run.status.success(),
         "cell run exited with {}\n{log}",

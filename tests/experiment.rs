@@ -17,14 +17,7 @@ fn three_screws_are_touched_without_collision() {
     );
     let (summary, log) = (&run.summary, &run.log);
     assert_eq!(summary["screws_total"], 3, "{summary}");
-    assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
-    assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
-    for offset in summary["final_offsets_mm"].as_array().unwrap() {
-        assert!(
-            offset.as_f64().unwrap() <= 2.0,
-            "offset {offset} mm\n{summary}"
-        );
-    }
+    run.assert_all_touched(3, 2.0);
     assert_eq!(
         summary["fault_halts"].as_array().unwrap().len(),
         0,

@@ -253,3 +253,19 @@ pub fn run_scenario(iso: &Isolation, name: &str, config: &Path, timeout: Duratio
         status,
     }
 }
+
+impl ScenarioRun {
+    /// Asserts the paper's result: every scripted screw touched, no collision, every final
+    /// axis offset at or under `max_offset_mm`.
+    pub fn assert_all_touched(&self, screws: u64, max_offset_mm: f64) {
+        let (summary, log) = (&self.summary, &self.log);
+        assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
+        assert_eq!(summary["screws_touched"], screws, "{summary}\n{log}");
+        for offset in summary["final_offsets_mm"].as_array().unwrap() {
+            assert!(
+                offset.as_f64().unwrap() <= max_offset_mm,
+                "offset {offset} mm\n{summary}"
+            );
+        }
+    }
+}
