@@ -26,7 +26,7 @@
 
 use crate::detect::Detection;
 use crate::drift::{FitRule, ViewDrift};
-use crate::geometry::{ToolHull, View};
+use crate::geometry::{Footprint, ToolHull, View};
 use crate::patch::{GreyImage, Patch, Spot, PATCH_DIAMETERS};
 use nalgebra::{Vector2, Vector3};
 use shared_types::samples::{HoleState, IMAGE_HEIGHT, IMAGE_WIDTH, MAX_HOLES};
@@ -316,7 +316,7 @@ impl Tracker {
     /// Image point, occlusion, correlation and insertion of track `i` in this image.
     fn refresh(&mut self, i: usize, ctx: &FrameContext<'_>) {
         let t = &mut self.tracks[i];
-        let Some(spot) = spot_of(&t.base_position, &self.parts, ctx.view) else {
+        let Some((spot, footprint)) = locate(&t.base_position, &self.parts, ctx.view) else {
             forget_look(t); // out of view: keep the last state
             return;
         };
@@ -332,26 +332,30 @@ impl Tracker {
         }
         // Within the matching gate (a hole diameter) of where it is predicted, as the
         // prediction itself may be off by that much.
-        let detectable = ctx
-            .view
-            .footprint(&t.base_position, self.parts.hole_diameter_m)
-            .is_some_and(|fp| crate::detect::detectable(spot.hole, &fp, spot.hole_diameter));
+        let detectable = crate::detect::detectable(spot.hole, &footprint, spot.hole_diameter);
         judge(t, &self.patch, &self.rule, ctx.image_sequence, detectable);
     }
 }
 
 /// Where the hole at `B_X` and a screw tip in it appear, if the hole is in the image.
 pub fn spot_of(b_x: &Vector3<f64>, parts: &Parts, view: &View) -> Option<Spot> {
+    locate(b_x, parts, view).map(|(spot, _)| spot)
+}
+
+/// [`spot_of`] with the hole's projected footprint, which it is computed from.
+fn locate(b_x: &Vector3<f64>, parts: &Parts, view: &View) -> Option<(Spot, Footprint)> {
     let hole = view.project(b_x).filter(in_image)?;
     let tip_b = b_x + view.flank_normal() * parts.screw_protrusion_m;
     let tip = view.project(&tip_b)?;
-    let hole_diameter = view.footprint(b_x, parts.hole_diameter_m)?.diameter;
-    Some(Spot {
+    let footprint = view.footprint(b_x, parts.hole_diameter_m)?;
+    let hole_diameter = footprint.diameter;
+    let spot = Spot {
         hole,
         tip,
         hole_diameter,
         screw_diameter: hole_diameter * parts.screw_diameter_m / parts.hole_diameter_m,
-    })
+    };
+    Some((spot, footprint))
 }
 
 /// The hole was not judged in this image: the next judgement starts afresh.
