@@ -47,7 +47,7 @@ enum Command {
     Plot(cell_recorder::PlotArgs),
     /// Republish recorded streams with their original timing.
     Replay(cell_recorder::ReplayArgs),
-    /// Score a part of the cell on a labelled dataset it generates.
+    /// Score a part of the cell, on a labelled dataset it generates or on a recorded run.
     #[command(subcommand)]
     Eval(EvalCommand),
     /// Render one simulated camera frame to PNG.
