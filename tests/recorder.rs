@@ -59,7 +59,11 @@ impl Tap {
         let (ipc, flag) = (ipc.clone(), stop.clone());
         let thread = std::thread::spawn(move || {
             let stopped = move || flag.load(Ordering::Relaxed);
-            record(&ipc, &options, &stopped, || ready_tx.send(()).unwrap()).expect("tap failed")
+            let mut clock = cell_runtime::clock::Clock::realtime();
+            record(&ipc, &options, &mut clock, &stopped, || {
+                ready_tx.send(()).unwrap()
+            })
+            .expect("tap failed")
         });
         ready_rx
             .recv_timeout(Duration::from_secs(60))

@@ -361,6 +361,10 @@ pub enum HaltReason {
     /// Started (or restarted) and waiting for an operator's re-arm: a process that starts
     /// never starts motion by itself.
     AwaitingRearm = 10,
+    /// Real time only: the controller itself woke later than the robot/state budget (a
+    /// machine pause), so its inputs and its last command are that old. Not a fault of the
+    /// robot link, and never seen on simulated time, where nobody can be late.
+    Overrun = 11,
 }
 
 impl HaltReason {
@@ -379,6 +383,7 @@ impl HaltReason {
             Terminated,
             RobotLinkLost,
             AwaitingRearm,
+            Overrun,
         ]
         .get(value as usize)
         .copied()
@@ -603,7 +608,8 @@ mod tests {
         assert_eq!(HoleState::from_wire(3), Some(HoleState::Occluded));
         assert_eq!(HoleState::from_wire(4), None);
         assert_eq!(HaltReason::from_wire(10), Some(HaltReason::AwaitingRearm));
-        assert_eq!(HaltReason::from_wire(11), None);
+        assert_eq!(HaltReason::from_wire(11), Some(HaltReason::Overrun));
+        assert_eq!(HaltReason::from_wire(12), None);
         assert_eq!(TransitionReason::from_wire(8), None);
     }
 }

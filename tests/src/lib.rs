@@ -198,18 +198,7 @@ impl Drop for Proc {
 }
 
 /// True while `pid` exists and is not a zombie.
-pub fn is_running(pid: i32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => {
-            let state = stat
-                .rsplit(')')
-                .next()
-                .and_then(|s| s.split_whitespace().next());
-            !matches!(state, Some("Z") | Some("X") | None)
-        }
-        Err(_) => false,
-    }
-}
+pub use cell_runtime::liveness::process_alive as is_running;
 
 /// Parses a JSON line printed by a probe, if it is one with `"event": event`.
 pub fn event(line: &str, event: &str) -> Option<serde_json::Value> {

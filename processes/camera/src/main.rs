@@ -3,10 +3,10 @@ use anyhow::{bail, Context};
 use cell_camera::cli::{Args, Source};
 use cell_camera::gate::{q_at_capture, FrameCounters, RateLimit, SkipReason};
 use cell_camera::{CaptureInput, CaptureScene, FrameSource, OpenCvCapture, RenderSetup, SimSource};
-use cell_runtime::{
-    clock::monotonic_ns, node::CellNode, notify, rt::PeriodicTimer, signals::Shutdown,
-};
+use cell_runtime::clock::{now_ns, Clock, Ticker};
+use cell_runtime::{node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
 use clap::Parser;
+use shared_types::config::ClockKind;
 use shared_types::samples::{encoding, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::{scenario::Scenario, streams};
 use std::process::ExitCode;
@@ -66,9 +66,20 @@ fn run(args: Args) -> anyhow::Result<()> {
         Source::Sim => streams::CAMERA_IMAGE.spec.period_ns(),
         Source::Opencv => (1e9 / args.rate).round() as u64,
     };
-    let mut timer = source
-        .paced_by_caller()
-        .then(|| PeriodicTimer::start(period));
+    let mut clock = match args.source {
+        Source::Sim => Clock::join(args.cell.clock(), &ipc, "camera", Rank::Camera, &[])?,
+        Source::Opencv if args.cell.clock() == ClockKind::Sim => {
+            bail!("--source opencv captures a real camera: it runs on --clock realtime only")
+        }
+        Source::Opencv => Clock::realtime(),
+    };
+    // On simulated time the exposure and read-out take the configured time; on real time
+    // they take what they take.
+    let latency_ns = match clock.is_sim() {
+        true => (config.sim.camera_latency_ms * 1e6).round() as u64,
+        false => 0,
+    };
+    let mut timer = source.paced_by_caller().then(|| Ticker::new(period));
     let (mut counters, mut warn) = (FrameCounters::default(), RateLimit::new(1_000_000_000));
     notify::ready();
     println!(
@@ -77,12 +88,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     while shutdown.requested().is_none() {
         if let Some(timer) = timer.as_mut() {
-            timer.wait();
+            timer.wait(&mut clock)?;
         }
-        let Some(capture_ns) = source.grab(&monotonic_ns)? else {
+        let Some(capture_ns) = source.grab(&now_ns)? else {
             break;
         };
-        let now = monotonic_ns();
+        let now = now_ns();
         let freshness = state.poll(now);
         let truth_sample = truth.as_mut().and_then(|t| {
             t.poll(now);
@@ -109,6 +120,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                 continue;
             }
         };
+        if latency_ns > 0 {
+            clock.sleep_until(capture_ns + latency_ns, false)?;
+        }
         let sent = images.publish(capture_ns, |image| {
             image.q_at_capture = q;
             (image.width, image.height, image.stride) =

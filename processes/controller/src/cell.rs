@@ -66,6 +66,8 @@ pub struct CellInputs<'a> {
     pub rearm_requests: u64,
     /// SIGTERM or SIGINT arrived.
     pub terminate: bool,
+    /// Real time: this tick woke later than the robot/state budget after the previous one.
+    pub overrun: bool,
 }
 
 /// How a tick ended.
@@ -143,9 +145,11 @@ impl CellController {
         if first {
             self.controller.resync(&measured);
         }
+        // A stale measurement is history: a stop never steps back to it.
+        let measured_fresh = input.state.fresh().is_some();
         let fault = self.fault(input);
         if let Some(reason) = fault {
-            self.trip(reason, &measured);
+            self.trip(reason, &measured, measured_fresh);
         }
         self.consider_rearm(input, fault.is_none(), &measured);
         let task = self.task(input);
@@ -157,7 +161,7 @@ impl CellController {
             &mut self.out,
         );
         self.commanded = true;
-        self.after_step(step, task, &measured);
+        self.after_step(step, task, &measured, measured_fresh);
         let at_rest = self.latch.is_some() && step == StepStatus::Standstill;
         self.write(task, command, status);
         TickOutcome::Commanded {
@@ -169,6 +173,10 @@ impl CellController {
     fn fault(&mut self, input: &CellInputs) -> Option<HaltReason> {
         if input.terminate {
             return Some(HaltReason::Terminated);
+        }
+        // Our own lateness first: every input looks stale after it, but none of them is.
+        if input.overrun {
+            return Some(HaltReason::Overrun);
         }
         let rejected = input.rejected_samples > self.rejected_seen;
         self.rejected_seen = input.rejected_samples;
@@ -194,26 +202,36 @@ impl CellController {
         }
     }
 
-    /// Latches `reason` (the first one stays) and restarts the OTG from the measured state.
-    fn trip(&mut self, reason: HaltReason, measured: &JointState) {
+    /// Latches `reason` (the first one stays) and restarts the OTG where the stop must start.
+    fn trip(&mut self, reason: HaltReason, measured: &JointState, measured_fresh: bool) {
         if self.latch.is_none() {
             self.latch = Some(reason);
-            let start = self.stop_start(measured);
+            let start = self.stop_start(measured, measured_fresh);
             self.controller.resync(&start);
         }
     }
 
-    /// Where the stop starts: the measured state, unless it is only the robot's few ticks of
-    /// lag behind the last command, in which case the command itself (a stop that started a
-    /// tick behind would ask for an impossible deceleration). A robot that has fallen behind
-    /// or stuck is always stopped from where it is (NOTES section 6, moveit2#2229).
-    fn stop_start(&self, measured: &JointState) -> JointState {
+    /// Where the stop starts (DESIGN section 2.3):
+    /// - a stale or missing measurement is history: from the last command, which the robot
+    ///   either followed or stopped from by itself; never a step back to the old sample;
+    /// - a fresh measurement only the robot's few ticks of lag behind the last command: from
+    ///   the command (a stop that started a tick behind would ask for an impossible
+    ///   deceleration);
+    /// - a robot that has fallen behind or stuck: from where it is (NOTES section 6,
+    ///   moveit2#2229).
+    fn stop_start(&self, measured: &JointState, measured_fresh: bool) -> JointState {
         let last = self.out.command;
+        if !self.commanded {
+            return *measured;
+        }
+        if !measured_fresh {
+            return last;
+        }
         let p = self.controller.params();
         let lag = LAG_TICKS * p.period;
         let tracking =
             (0..7).all(|i| (last.q[i] - measured.q[i]).abs() <= p.robot.limits.v_max[i] * lag);
-        if tracking && self.commanded {
+        if tracking {
             last
         } else {
             *measured
@@ -264,15 +282,21 @@ impl CellController {
         }
     }
 
-    fn after_step(&mut self, step: StepStatus, task: TaskCommand, measured: &JointState) {
+    fn after_step(
+        &mut self,
+        step: StepStatus,
+        task: TaskCommand,
+        measured: &JointState,
+        measured_fresh: bool,
+    ) {
         match step {
             // A hand or screw that the task cannot use is bad perception, not a fault: the
             // output already is a halting tick.
             StepStatus::Fault(StepError::HandOutOfBounds | StepError::ScrewTooNear) => {}
             StepStatus::Fault(StepError::InvalidInput) => {
-                self.trip(HaltReason::InvalidInput, measured)
+                self.trip(HaltReason::InvalidInput, measured, measured_fresh)
             }
-            StepStatus::Fault(_) => self.trip(HaltReason::OtgError, measured),
+            StepStatus::Fault(_) => self.trip(HaltReason::OtgError, measured, measured_fresh),
             StepStatus::TighteningDone
                 if task == TaskCommand::Tighten && (0..64).contains(&self.target_hole) =>
             {
@@ -281,7 +305,7 @@ impl CellController {
             _ => {}
         }
         if !within_limits(&self.out.command, &self.controller.params().robot.limits) {
-            self.trip(HaltReason::LimitViolation, measured);
+            self.trip(HaltReason::LimitViolation, measured, measured_fresh);
         }
     }
 
@@ -388,6 +412,7 @@ mod tests {
             rejected_samples: w.rejected,
             rearm_requests: w.rearms,
             terminate: false,
+            overrun: false,
         }
     }
 
@@ -529,6 +554,81 @@ mod tests {
                 HaltReason::from_wire(st.halt_reason),
                 Some(expected),
                 "{what}"
+            );
+        }
+    }
+
+    /// Moves in HA at speed, then freezes the measured state `stale_ticks` behind the
+    /// commands and latches on `make_fault`; returns the last command before the halt and the
+    /// halt's first command.
+    fn halt_behind(
+        stale_ticks: usize,
+        make_fault: impl Fn(CellInputs<'_>) -> CellInputs<'_>,
+    ) -> (RobotCommand, RobotCommand, ControllerStatus) {
+        let (mut c, mut w) = armed();
+        let mut history = Vec::new();
+        let mut last = RobotCommand::zeroed();
+        for _ in 0..600 {
+            let (cmd, _) = tick(&mut c, &inputs(&w));
+            history.push(cmd);
+            follow(&mut w, &cmd);
+            last = cmd;
+        }
+        // The measurement the controller still holds is `stale_ticks` old.
+        let old = history[history.len() - 1 - stale_ticks];
+        follow(&mut w, &old);
+        let (cmd, st) = tick(&mut c, &make_fault(inputs(&w)));
+        (last, cmd, st)
+    }
+
+    #[test]
+    fn a_stop_from_a_stale_state_starts_at_the_last_command_not_the_old_measurement() {
+        let limits = ControllerParams::default().robot.limits;
+        let period = ControllerParams::default().period;
+        let stale = |i: CellInputs<'_>| CellInputs {
+            state: match i.state {
+                Input::Fresh(s) => Input::Stale(s),
+                other => other,
+            },
+            ..i
+        };
+        let (last, first, st) = halt_behind(40, stale);
+        assert_eq!(st.halt_reason, HaltReason::RobotStateStale as u32);
+        let moved: f64 = (0..7).map(|i| (last.q_dot[i]).abs()).sum();
+        assert!(moved > 0.05, "the arm was moving ({moved} rad/s in all)");
+        for i in 0..7 {
+            let step = (first.q[i] - last.q[i]).abs();
+            assert!(
+                step <= limits.v_max[i] * period * (1.0 + 1e-6),
+                "joint {i}: the halt's first command steps {step} rad from the last command"
+            );
+        }
+    }
+
+    #[test]
+    fn an_overrun_latches_its_own_reason_and_stops_without_a_jump() {
+        let limits = ControllerParams::default().robot.limits;
+        let period = ControllerParams::default().period;
+        // The controller itself woke 40 ms late: every input looks old, the state too.
+        let late = |i: CellInputs<'_>| CellInputs {
+            overrun: true,
+            state: match i.state {
+                Input::Fresh(s) => Input::Stale(s),
+                other => other,
+            },
+            ..i
+        };
+        let (last, first, st) = halt_behind(40, late);
+        assert_eq!(
+            st.halt_reason,
+            HaltReason::Overrun as u32,
+            "not RobotStateStale"
+        );
+        for i in 0..7 {
+            let step = (first.q[i] - last.q[i]).abs();
+            assert!(
+                step <= limits.v_max[i] * period * (1.0 + 1e-6),
+                "joint {i}: {step}"
             );
         }
     }

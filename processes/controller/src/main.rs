@@ -5,14 +5,17 @@
 
 use anyhow::{Context, Result};
 use cell_controller::cell::{CellController, TickOutcome};
-use cell_controller::rt_loop::{run_tick, InputPorts, LoopStats, OutputPorts, TickOutputs};
+use cell_controller::rt_loop::{
+    run_tick, InputPorts, LoopStats, OutputPorts, TickContext, TickOutputs,
+};
 use cell_controller::ControllerParams;
 use cell_runtime::{
     cli::CellArgs,
-    clock::monotonic_ns,
+    clock::{monotonic_ns, Clock, Ticker},
     node::{CellNode, IpcSettings},
     rt,
     signals::Shutdown,
+    sim_clock::Rank,
 };
 use clap::Parser;
 use shared_types::config::CellConfig;
@@ -41,6 +44,8 @@ struct Shared {
     ticks: AtomicU64,
     latch: AtomicU32,
     done: AtomicBool,
+    /// The time of the newest outputs the publishing thread has sent.
+    published_ns: AtomicU64,
 }
 
 fn open_inputs(node: &CellNode, config: &CellConfig) -> Result<InputPorts> {
@@ -68,6 +73,7 @@ fn publishing_thread(
     mut outputs: triple_buffer::Output<TickOutputs>,
     shared: Arc<Shared>,
 ) -> Result<std::thread::JoinHandle<()>> {
+    let rt_thread = std::thread::current();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let handle = std::thread::spawn(move || {
         let opened = (|| -> Result<(CellNode, OutputPorts)> {
@@ -96,6 +102,10 @@ fn publishing_thread(
                 if let Err(e) = ports.publish(outputs.output_buffer()) {
                     tracing::error!("publishing the command failed: {e}");
                 }
+                shared
+                    .published_ns
+                    .store(outputs.output_buffer().time_ns, Relaxed);
+                rt_thread.unpark();
             }
         }
     });
@@ -164,21 +174,44 @@ fn run(args: Args) -> Result<()> {
         rt::pin_to_cpu(cpu).unwrap_or_else(|e| tracing::warn!("{e}"));
     }
     let period_ns = (1e9 / config.controller.rate_hz) as u64;
+    let state_budget_ns = config
+        .staleness_budget_ns(streams::ROBOT_STATE.spec)
+        .unwrap_or(u64::MAX);
+    let mut clock = Clock::join(args.cell.clock(), &ipc, "controller", Rank::Controller, &[])?;
+    let simulated = clock.is_sim();
     let mut stats = LoopStats::default();
-    let mut timer = rt::PeriodicTimer::start(period_ns);
+    let mut ticker = Ticker::new(period_ns);
     let mut stop_by: Option<u64> = None;
     cell_runtime::notify::ready();
     loop {
-        let tick = timer.wait();
+        let tick = match ticker.wait(&mut clock) {
+            Ok(tick) => tick,
+            Err(stop) => {
+                tracing::error!("the clock stopped: {stop}");
+                break;
+            }
+        };
         stats.woke(&tick);
-        let now = monotonic_ns();
+        let started = monotonic_ns();
+        let now = tick.now_ns;
         let terminate = shutdown.requested().is_some();
-        let outcome = run_tick(&mut ports, &mut cell, &stats, now, terminate, &mut out);
+        let context = TickContext {
+            now_ns: now,
+            terminate,
+            overrun: tick.wakeup_latency_ns > state_budget_ns,
+        };
+        let outcome = run_tick(&mut ports, &mut cell, &stats, context, &mut out);
         if outcome != TickOutcome::NoState {
             handoff.write(out);
             publisher_thread.unpark();
+            if simulated {
+                // Lockstep: the command of this tick is out before the tick is reported done.
+                while shared.published_ns.load(Relaxed) != now {
+                    std::thread::park_timeout(Duration::from_millis(1));
+                }
+            }
         }
-        stats.computed(monotonic_ns() - now, period_ns);
+        stats.computed(monotonic_ns() - started, period_ns);
         shared.ticks.store(stats.ticks, Relaxed);
         shared
             .latch

@@ -8,8 +8,9 @@
 //! RT side allocates, locks, logs or blocks.
 
 use crate::cell::{CellController, CellInputs, Input, TickOutcome};
+use cell_runtime::clock::Tick;
 use cell_runtime::ports::{Freshness, Latest, PublishError, Publisher};
-use cell_runtime::rt::{LatencyHistogram, Tick};
+use cell_runtime::rt::LatencyHistogram;
 use shared_types::samples::{
     ControllerStatus, KinectSkeleton, Payload, RearmRequest, RobotCommand, RobotState, ScrewTable,
     SupervisorMode,
@@ -120,15 +121,30 @@ fn rejected<T: Payload>(reader: &Latest<T>) -> u64 {
     c.invalid + c.out_of_order + c.publisher_changes
 }
 
-/// Runs one tick at `now_ns`, writing its outputs into `out` (untouched on `NoState`).
+/// What the loop knows of a tick before it reads any input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TickContext {
+    /// The tick's time on the process's clock [ns].
+    pub now_ns: u64,
+    /// SIGTERM or SIGINT arrived.
+    pub terminate: bool,
+    /// The loop woke later than the robot/state budget (real time only).
+    pub overrun: bool,
+}
+
+/// Runs one tick, writing its outputs into `out` (untouched on `NoState`).
 pub fn run_tick(
     ports: &mut InputPorts,
     cell: &mut CellController,
     stats: &LoopStats,
-    now_ns: u64,
-    terminate: bool,
+    tick: TickContext,
     out: &mut TickOutputs,
 ) -> TickOutcome {
+    let TickContext {
+        now_ns,
+        terminate,
+        overrun,
+    } = tick;
     let skeleton_fresh = ports.skeleton.poll(now_ns).is_fresh();
     ports.rearm.poll(now_ns);
     let rejected_samples = rejected(&ports.state) + rejected(&ports.mode) + rejected(&ports.screws);
@@ -141,6 +157,7 @@ pub fn run_tick(
         rejected_samples,
         rearm_requests,
         terminate,
+        overrun,
     };
     let outcome = cell.tick(&inputs, &mut out.command, &mut out.status);
     if outcome != TickOutcome::NoState {

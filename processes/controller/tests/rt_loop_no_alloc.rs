@@ -6,7 +6,9 @@
 
 use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
 use cell_controller::cell::{CellController, TickOutcome};
-use cell_controller::rt_loop::{run_tick, InputPorts, LoopStats, OutputPorts, TickOutputs};
+use cell_controller::rt_loop::{
+    run_tick, InputPorts, LoopStats, OutputPorts, TickContext, TickOutputs,
+};
 use cell_controller::ControllerParams;
 use cell_runtime::clock::monotonic_ns;
 use cell_runtime::node::{CellNode, IpcSettings};
@@ -98,7 +100,12 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
     for k in 0..10_000 {
         let now = monotonic_ns();
         let outcome = assert_no_alloc(|| {
-            let outcome = run_tick(&mut ports, &mut cell, &stats, now, false, &mut out);
+            let tick = TickContext {
+                now_ns: now,
+                terminate: false,
+                overrun: false,
+            };
+            let outcome = run_tick(&mut ports, &mut cell, &stats, tick, &mut out);
             handoff.write(out);
             outcome
         });

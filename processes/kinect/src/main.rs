@@ -3,10 +3,11 @@ use anyhow::Context;
 use cell_kinect::cli::{Args, Source};
 use cell_kinect::sim::{HandTruth, KinectSimSetup, SimFrame, SkeletonSim};
 use cell_kinect::{udp, RateLimit};
-use cell_runtime::{clock::monotonic_ns, node::CellNode, notify, ports::Publisher};
-use cell_runtime::{rt::PeriodicTimer, signals::Shutdown};
+use cell_runtime::clock::{monotonic_ns, Clock, Ticker};
+use cell_runtime::{node::CellNode, notify, ports::Publisher, signals::Shutdown, sim_clock::Rank};
 use clap::Parser;
 use serde_json::json;
+use shared_types::config::ClockKind;
 use shared_types::{samples::KinectSkeleton, scenario::Scenario, streams};
 use std::{net::UdpSocket, process::ExitCode, time::Duration};
 
@@ -21,6 +22,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         .as_deref()
         .map(cell_runtime::config::load)
         .transpose()?;
+    if args.source == Source::Udp && args.cell.clock() == ClockKind::Sim {
+        anyhow::bail!("--source udp bridges a real Kinect: it runs on --clock realtime only");
+    }
     let socket = match args.source {
         Source::Udp => Some(bind(&args.udp_bind)?),
         Source::Sim => None,
@@ -41,7 +45,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     let summary = match (socket, scenario) {
         (Some(socket), _) => run_udp(&socket, &mut out, &shutdown)?,
-        (None, Some(s)) => run_sim(&node, &s, &mut out, &shutdown)?,
+        (None, Some(s)) => {
+            let clock = Clock::join(args.cell.clock(), &ipc, "kinect", Rank::Kinect, &[])?;
+            run_sim(&node, &s, &mut out, &shutdown, clock)?
+        }
         (None, None) => anyhow::bail!("--source sim needs --scenario"),
     };
     notify::stopping();
@@ -93,16 +100,16 @@ fn run_sim(
     s: &Scenario,
     out: &mut Publisher<KinectSkeleton>,
     stop: &Shutdown,
+    mut clock: Clock,
 ) -> anyhow::Result<serde_json::Value> {
     let mut sim = SkeletonSim::new(KinectSimSetup::from_scenario(s))?;
     let mut truth = node
         .every(&streams::WORLD_TRUTH)
         .context("opening world/truth")?;
-    let mut timer = PeriodicTimer::start(streams::KINECT_SKELETON.spec.period_ns());
+    let mut timer = Ticker::new(streams::KINECT_SKELETON.spec.period_ns());
     let mut published = 0u64;
     while stop.requested().is_none() {
-        timer.wait();
-        let now = monotonic_ns();
+        let now = timer.wait(&mut clock)?.now_ns;
         truth.drain(now, |t| {
             let (time_ns, present) = (t.header.source_time_ns, t.hand_present == 1);
             sim.push_truth(HandTruth {

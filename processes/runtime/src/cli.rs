@@ -2,7 +2,7 @@
 
 use crate::config::{load, ConfigLoadError};
 use crate::node::IpcSettings;
-use shared_types::config::{CellConfig, ConfigError};
+use shared_types::config::{CellConfig, ClockKind, ConfigError};
 use std::path::PathBuf;
 
 /// Where the cell config is and which iceoryx2 root and prefix to use.
@@ -17,6 +17,20 @@ pub struct CellArgs {
     /// iceoryx2 prefix of this cell (overrides $ROBOTCELL_IOX_PREFIX and [ipc] prefix).
     #[arg(long, value_name = "PREFIX")]
     pub iox_prefix: Option<String>,
+    /// The time base: `realtime` (CLOCK_MONOTONIC, every deployment; the default of a
+    /// process) or `sim` (world_sim's simulated clock, which `cell run --scenario` hands to
+    /// every process it starts). `cell run` defaults to the config's `[sim] clock`.
+    #[arg(long, value_name = "CLOCK", value_parser = parse_clock)]
+    pub clock: Option<ClockKind>,
+}
+
+/// Parses `--clock`.
+pub fn parse_clock(s: &str) -> Result<ClockKind, String> {
+    match s {
+        "realtime" => Ok(ClockKind::Realtime),
+        "sim" => Ok(ClockKind::Sim),
+        other => Err(format!("{other:?}: expected realtime or sim")),
+    }
 }
 
 /// Why the common arguments could not be resolved.
@@ -31,6 +45,11 @@ pub enum CellArgsError {
 }
 
 impl CellArgs {
+    /// The clock asked for on the command line; a process runs on real time unless told.
+    pub fn clock(&self) -> ClockKind {
+        self.clock.unwrap_or(ClockKind::Realtime)
+    }
+
     /// Loads the config and resolves the IPC settings.
     pub fn load(&self) -> Result<(CellConfig, IpcSettings), CellArgsError> {
         let config: CellConfig = load(&self.config)?;
@@ -43,7 +62,11 @@ impl CellArgs {
     }
 
     /// The arguments that hand the same settings to a child process.
-    pub fn to_child_args(config: &std::path::Path, ipc: &IpcSettings) -> Vec<String> {
+    pub fn to_child_args(
+        config: &std::path::Path,
+        ipc: &IpcSettings,
+        clock: ClockKind,
+    ) -> Vec<String> {
         vec![
             "--config".into(),
             config.display().to_string(),
@@ -51,6 +74,8 @@ impl CellArgs {
             ipc.root_path.clone(),
             "--iox-prefix".into(),
             ipc.prefix.clone(),
+            "--clock".into(),
+            clock.name().into(),
         ]
     }
 }

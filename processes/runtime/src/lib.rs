@@ -5,7 +5,8 @@
 //! - [`liveness`]: finding and cleaning up dead nodes;
 //! - [`config`]: TOML files into typed, checked structs, with errors that name file and key;
 //! - [`rt`]: mlockall, SCHED_FIFO, pre-faulting, an absolute-deadline periodic timer;
-//! - [`signals`], [`notify`], [`clock`]: SIGINT/SIGTERM, sd_notify, CLOCK_MONOTONIC.
+//! - [`clock`], [`sim_clock`]: the time base, CLOCK_MONOTONIC or world_sim's simulated clock;
+//! - [`signals`], [`notify`]: SIGINT/SIGTERM, sd_notify.
 //!
 //! A process writes, in its `main.rs`:
 //!
@@ -34,3 +35,4 @@ pub mod ports;
 pub mod rate_limit;
 pub mod rt;
 pub mod signals;
+pub mod sim_clock;

@@ -96,3 +96,82 @@ fn describe(details: &Option<iceoryx2::node::NodeDetails>) -> (String, i32) {
         None => ("?".to_string(), 0),
     }
 }
+
+/// True while process `pid` exists and is not a zombie (a dead child its parent has not
+/// reaped yet is dead for every purpose of the cell). Allocation-free: the simulated clock
+/// calls it from the controller's loop.
+pub fn process_alive(pid: i32) -> bool {
+    if pid <= 0 {
+        return false;
+    }
+    // "/proc/<pid>/stat" into a stack buffer.
+    let mut path = [0u8; 32];
+    let mut len = 0;
+    for &b in b"/proc/" {
+        path[len] = b;
+        len += 1;
+    }
+    let mut digits = [0u8; 10];
+    let (mut n, mut d) = (pid as u32, 0);
+    loop {
+        digits[d] = b'0' + (n % 10) as u8;
+        d += 1;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    for i in (0..d).rev() {
+        path[len] = digits[i];
+        len += 1;
+    }
+    for &b in b"/stat\0" {
+        path[len] = b;
+        len += 1;
+    }
+    // SAFETY: `path` is NUL-terminated; the fd is closed below.
+    let fd = unsafe { libc::open(path.as_ptr().cast(), libc::O_RDONLY | libc::O_CLOEXEC) };
+    if fd < 0 {
+        return false;
+    }
+    let mut buf = [0u8; 512];
+    // SAFETY: reads at most buf.len() bytes into buf.
+    let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+    // SAFETY: fd is ours.
+    unsafe { libc::close(fd) };
+    if n <= 0 {
+        return false;
+    }
+    let stat = &buf[..n as usize];
+    // The state follows the last ')' (the command name may hold anything).
+    let Some(close) = stat.iter().rposition(|&b| b == b')') else {
+        return false;
+    };
+    let state = stat[close + 1..].iter().find(|b| !b.is_ascii_whitespace());
+    !matches!(state, Some(b'Z') | Some(b'X') | None)
+}
+
+#[cfg(test)]
+mod process_tests {
+    #[test]
+    fn this_process_is_alive_and_a_reaped_child_is_not() {
+        assert!(super::process_alive(std::process::id() as i32));
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id() as i32;
+        child.wait().unwrap();
+        assert!(!super::process_alive(pid));
+        assert!(!super::process_alive(0));
+    }
+
+    #[test]
+    fn an_unreaped_child_is_a_zombie_not_alive() {
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id() as i32;
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while super::process_alive(pid) && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        assert!(!super::process_alive(pid), "a zombie counts as dead");
+        child.wait().unwrap();
+    }
+}

@@ -173,6 +173,9 @@ pub fn remove_shared_memory(settings: &IpcSettings) -> std::io::Result<usize> {
             removed += 1;
         }
     }
+    if std::fs::remove_file(crate::sim_clock::segment_path(settings)).is_ok() {
+        removed += 1;
+    }
     Ok(removed)
 }
 

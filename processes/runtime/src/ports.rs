@@ -7,7 +7,7 @@
 //! - [`Every`] hands over every sample in order, counting gaps (the recorder, probes).
 //! - [`DataWait`] sleeps until the paired event fires or a deadline passes.
 
-use crate::clock::monotonic_ns;
+use crate::clock::now_ns;
 use crate::node::CellNode;
 use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::Listener;
@@ -137,6 +137,7 @@ impl CellNode {
             publisher,
             notifier,
             sequence: 0,
+            stream_index: crate::sim_clock::stream_index(spec).unwrap_or(usize::MAX),
         })
     }
 
@@ -214,6 +215,8 @@ pub struct Publisher<T: Payload> {
     publisher: IoxPublisher<ipc::Service, T, ()>,
     notifier: Option<Notifier<ipc::Service>>,
     sequence: u64,
+    /// The stream's row in the table, for the simulated clock's wake-ups.
+    stream_index: usize,
 }
 
 impl<T: Payload> Publisher<T> {
@@ -272,7 +275,7 @@ impl<T: Payload> Publisher<T> {
         fill(payload);
         let sequence = self.sequence;
         if how != SendMode::AsIs {
-            let publish_time_ns = monotonic_ns();
+            let publish_time_ns = now_ns();
             *payload.header_mut() = shared_types::samples::SampleHeader {
                 sequence,
                 source_time_ns: source_time_ns.min(publish_time_ns),
@@ -286,6 +289,9 @@ impl<T: Payload> Publisher<T> {
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|_| PublishError::Send)?;
         self.sequence += 1;
+        if let Some(clock) = crate::clock::simulated() {
+            clock.note_published(self.stream_index);
+        }
         if let Some(notifier) = &self.notifier {
             // A reader that misses a wake-up still finds the sample on its next wait.
             let _ = notifier.notify();
@@ -382,7 +388,7 @@ impl SequenceTrack {
         // `now_ns` was read before the receive; a sample sent since then is not from the future,
         // so look at the clock again before calling it implausible.
         if header.publish_time_ns > now_ns + FUTURE_TOLERANCE_NS
-            && header.publish_time_ns > monotonic_ns() + FUTURE_TOLERANCE_NS
+            && header.publish_time_ns > crate::clock::now_ns() + FUTURE_TOLERANCE_NS
         {
             return Err(Rejection::FromTheFuture {
                 publish_ns: header.publish_time_ns,

@@ -1,10 +1,10 @@
 //! Real-time set-up (NOTES section 6): locked memory, SCHED_FIFO where permitted, pre-faulted
-//! stack, fine timer slack, and a periodic timer on absolute CLOCK_MONOTONIC deadlines.
+//! stack, fine timer slack, and sleeps to absolute CLOCK_MONOTONIC deadlines (the periodic
+//! schedule on top of them is [`crate::clock::Ticker`]).
 //!
-//! Nothing here allocates after set-up; [`PeriodicTimer::wait`] and
-//! [`LatencyHistogram::record`] are safe to call inside the loop.
+//! Nothing here allocates after set-up; [`sleep_until`] and [`LatencyHistogram::record`] are
+//! safe to call inside the loop.
 
-use crate::clock::monotonic_ns;
 use shared_types::samples::LATENCY_BUCKETS;
 
 /// A set-up step that failed; the process may run on without it, but must say so.
@@ -135,57 +135,6 @@ pub fn setup_rt_thread(priority: i32, stack_bytes: usize) -> RtSetup {
     }
 }
 
-/// One wake-up of a [`PeriodicTimer`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Tick {
-    /// The absolute deadline this wake-up was for [ns].
-    pub deadline_ns: u64,
-    /// How late the thread woke after the deadline [ns].
-    pub wakeup_latency_ns: u64,
-    /// Whole periods skipped because the wake-up came more than a period late.
-    pub missed_periods: u64,
-}
-
-/// A periodic timer on absolute deadlines: `clock_nanosleep(TIMER_ABSTIME)` and
-/// `next += period`, so jitter never accumulates into drift.
-#[derive(Debug, Clone)]
-pub struct PeriodicTimer {
-    period_ns: u64,
-    next_ns: u64,
-}
-
-impl PeriodicTimer {
-    /// A timer whose first deadline is one period from now.
-    pub fn start(period_ns: u64) -> PeriodicTimer {
-        assert!(period_ns > 0, "a periodic timer needs a period");
-        PeriodicTimer {
-            period_ns,
-            next_ns: monotonic_ns() + period_ns,
-        }
-    }
-
-    /// The period [ns].
-    pub fn period_ns(&self) -> u64 {
-        self.period_ns
-    }
-
-    /// Sleeps until the next deadline. After an overrun it skips to the next deadline still
-    /// in the future instead of firing a burst of late ticks.
-    pub fn wait(&mut self) -> Tick {
-        let deadline_ns = self.next_ns;
-        sleep_until(deadline_ns);
-        let now = monotonic_ns();
-        let wakeup_latency_ns = now.saturating_sub(deadline_ns);
-        let missed_periods = wakeup_latency_ns / self.period_ns;
-        self.next_ns = deadline_ns + (missed_periods + 1) * self.period_ns;
-        Tick {
-            deadline_ns,
-            wakeup_latency_ns,
-            missed_periods,
-        }
-    }
-}
-
 /// Sleeps until `deadline_ns` on CLOCK_MONOTONIC, resuming after signals (EINTR).
 pub fn sleep_until(deadline_ns: u64) {
     let ts = libc::timespec {
@@ -289,35 +238,6 @@ mod tests {
         assert_eq!(h.quantile_upper_ns(0.5), 64_000);
         assert_eq!(h.quantile_upper_ns(0.99), 64_000);
         assert_eq!(h.quantile_upper_ns(1.0), 5_000_000);
-    }
-
-    #[test]
-    fn the_timer_keeps_absolute_deadlines() {
-        let period = 2_000_000;
-        let mut t = PeriodicTimer::start(period);
-        let first = t.wait();
-        let mut last = first;
-        for _ in 0..5 {
-            last = t.wait();
-        }
-        // Deadlines advance by whole periods whatever the wake-up latency was.
-        assert_eq!((last.deadline_ns - first.deadline_ns) % period, 0);
-        assert!(last.deadline_ns >= first.deadline_ns + 5 * period);
-        assert!(monotonic_ns() >= last.deadline_ns);
-    }
-
-    #[test]
-    fn an_overrun_skips_ahead_instead_of_bursting() {
-        let period = 1_000_000;
-        let mut t = PeriodicTimer::start(period);
-        std::thread::sleep(std::time::Duration::from_millis(5));
-        let late = t.wait();
-        assert!(late.missed_periods >= 3, "{late:?}");
-        let next = t.wait();
-        assert_eq!(
-            next.deadline_ns,
-            late.deadline_ns + (late.missed_periods + 1) * period
-        );
     }
 
     #[test]

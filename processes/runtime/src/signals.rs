@@ -2,7 +2,16 @@
 //! (`SignalHandlingMode::Disabled`, NOTES section 4).
 
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
+
+/// The one flag of the process, so that a wait deep in the runtime (the simulated clock's)
+/// can see a signal without being handed the [`Shutdown`].
+static FLAG: OnceLock<Arc<AtomicUsize>> = OnceLock::new();
+
+/// True once SIGINT or SIGTERM arrived at a process that installed [`Shutdown`].
+pub fn requested_anywhere() -> bool {
+    FLAG.get().is_some_and(|f| f.load(Ordering::Relaxed) != 0)
+}
 
 /// Set once SIGINT or SIGTERM arrives; cheap to poll from any loop, RT included.
 #[derive(Debug, Clone)]
@@ -13,7 +22,7 @@ pub struct Shutdown {
 impl Shutdown {
     /// Installs the handlers for SIGINT and SIGTERM.
     pub fn install() -> std::io::Result<Shutdown> {
-        let signal = Arc::new(AtomicUsize::new(0));
+        let signal = Arc::clone(FLAG.get_or_init(|| Arc::new(AtomicUsize::new(0))));
         for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
             signal_hook::flag::register_usize(sig, Arc::clone(&signal), sig as usize)?;
         }

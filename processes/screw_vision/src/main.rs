@@ -1,7 +1,8 @@
 //! cell-screw-vision: camera/image in, vision/screws out (logic in the library).
 
 use anyhow::Context;
-use cell_runtime::{cli::CellArgs, clock::monotonic_ns, node::CellNode, notify, signals::Shutdown};
+use cell_runtime::clock::{Clock, ClockStop};
+use cell_runtime::{cli::CellArgs, node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
 use cell_screw_vision::{ScrewVision, WarnLimiter};
 use clap::Parser;
 use shared_types::streams;
@@ -27,6 +28,17 @@ const WAIT: Duration = Duration::from_millis(100);
 /// At most one warning about rejected frames per this period [ns].
 const WARN_PERIOD_NS: u64 = 2_000_000_000;
 
+/// Publishes the hole table of the image captured at `source_ns`.
+fn publish_table(
+    screws: &mut cell_runtime::ports::Publisher<shared_types::samples::ScrewTable>,
+    vision: &ScrewVision,
+    source_ns: u64,
+) {
+    if let Err(e) = screws.publish(source_ns, |t| vision.write_table(t)) {
+        warn!("vision/screws not published: {e}");
+    }
+}
+
 fn main() -> std::process::ExitCode {
     cell_runtime::cli::process_main("cell-screw-vision", || run(Args::parse()))
 }
@@ -49,31 +61,62 @@ fn run(args: Args) -> anyhow::Result<()> {
         .publisher(&streams::VISION_SCREWS)
         .context("opening vision/screws")?;
     let shutdown = Shutdown::install().context("installing signal handlers")?;
+    // On simulated time vision wakes when an image arrives and publishes its table the
+    // configured processing time later; on real time, as soon as it is computed.
+    let mut clock = Clock::join(
+        args.cell.clock(),
+        &ipc,
+        "screw_vision",
+        Rank::ScrewVision,
+        &[streams::CAMERA_IMAGE.spec],
+    )?;
+    let delay_ns = match clock.is_sim() {
+        true => (cell.sim.vision_delay_ms * 1e6).round() as u64,
+        false => 0,
+    };
+    // A computed table not yet published: (due time, the image's capture time).
+    let mut pending: Option<(u64, u64)> = None;
     let mut failed = WarnLimiter::new(WARN_PERIOD_NS);
     let (mut invalid_warn, mut invalid_reported) = (WarnLimiter::new(WARN_PERIOD_NS), 0u64);
     info!("screw_vision running");
     println!("{}", serde_json::json!({ "event": "ready" }));
     notify::ready();
     while shutdown.requested().is_none() {
-        wait.wait(WAIT);
+        if clock.is_sim() {
+            match clock.sleep_until(pending.map_or(u64::MAX, |(due, _)| due), true) {
+                Ok(_) | Err(ClockStop::Interrupted) => {}
+                Err(stop) => anyhow::bail!("{stop}"),
+            }
+        } else {
+            wait.wait(WAIT);
+        }
         notify::watchdog();
-        let now = monotonic_ns();
+        let now = clock.now_ns();
+        if let Some((due, source_ns)) = pending {
+            if now >= due {
+                publish_table(&mut screws, &vision, source_ns);
+                pending = None;
+            }
+        }
         status.poll(now);
         let mask = status.sample().map_or(0, |s| s.tightened_mask);
-        images.drain(now, |image| match vision.step(image, mask) {
-            Ok(_) => {
-                let published =
-                    screws.publish(image.header.source_time_ns, |t| vision.write_table(t));
-                if let Err(e) = published {
-                    warn!("vision/screws not published: {e}");
-                }
+        images.drain(now, |image| {
+            if let Some((_, source_ns)) = pending.take() {
+                // A new image before the last table was due: that table goes out now.
+                publish_table(&mut screws, &vision, source_ns);
             }
-            Err(e) => {
-                if let Some(hidden) = failed.allow(now) {
-                    warn!(
-                        "frame {} dropped: {e} ({hidden} more since the last warning)",
-                        image.header.sequence
-                    );
+            match vision.step(image, mask) {
+                Ok(_) if delay_ns == 0 => {
+                    publish_table(&mut screws, &vision, image.header.source_time_ns)
+                }
+                Ok(_) => pending = Some((now + delay_ns, image.header.source_time_ns)),
+                Err(e) => {
+                    if let Some(hidden) = failed.allow(now) {
+                        warn!(
+                            "frame {} dropped: {e} ({hidden} more since the last warning)",
+                            image.header.sequence
+                        );
+                    }
                 }
             }
         });

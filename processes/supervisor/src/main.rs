@@ -4,7 +4,11 @@
 
 use anyhow::{Context, Result};
 use cell_runtime::{
-    cli::CellArgs, clock::monotonic_ns, node::CellNode, rt::PeriodicTimer, signals::Shutdown,
+    cli::CellArgs,
+    clock::{Clock, Ticker},
+    node::CellNode,
+    signals::Shutdown,
+    sim_clock::Rank,
 };
 use cell_supervisor::{Supervisor, SupervisorInput};
 use clap::Parser;
@@ -43,12 +47,12 @@ fn run(args: Args) -> Result<()> {
     let mut mode_out = node
         .publisher(&streams::SUPERVISOR_MODE)
         .context("opening supervisor/mode")?;
-    let mut supervisor = Supervisor::new(&config, monotonic_ns());
-    let mut timer = PeriodicTimer::start(streams::SUPERVISOR_MODE.spec.period_ns());
+    let mut clock = Clock::join(args.cell.clock(), &ipc, "supervisor", Rank::Supervisor, &[])?;
+    let mut supervisor = Supervisor::new(&config, clock.now_ns());
+    let mut timer = Ticker::new(streams::SUPERVISOR_MODE.spec.period_ns());
     cell_runtime::notify::ready();
     while shutdown.requested().is_none() {
-        timer.wait();
-        let now = monotonic_ns();
+        let now = timer.wait(&mut clock)?.now_ns;
         let skeleton_fresh = skeletons.poll(now).is_fresh();
         let screws_fresh = screws.poll(now).is_fresh();
         let status_fresh = status.poll(now).is_fresh();

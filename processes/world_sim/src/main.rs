@@ -1,11 +1,10 @@
 //! cell-world-sim: the simulated robot, operator and flank of one scenario, at 1 kHz.
 
 use anyhow::Context;
-use cell_runtime::{
-    cli::CellArgs, clock::monotonic_ns, config, node::CellNode, notify, rt, signals::Shutdown,
-};
+use cell_runtime::{cli::CellArgs, clock, config, node::CellNode, notify, rt, signals::Shutdown};
 use cell_world_sim::{robot::JointCommand, WorldEvents, WorldSim};
 use clap::Parser;
+use shared_types::config::ClockKind;
 use shared_types::{scenario::Scenario, streams};
 use tracing::{info, warn};
 
@@ -57,16 +56,59 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     let truth_every =
         (streams::ROBOT_STATE.spec.rate_hz / streams::WORLD_TRUTH.spec.rate_hz).round() as u64;
-    info!(scenario = %scenario.scenario.name, watchdog_ms = watchdog_ns as f64 / 1e6, "world_sim running");
+    let period_ns = streams::ROBOT_STATE.spec.period_ns();
+    // On simulated time world_sim owns the clock: the robot is the clock master, as on FRI.
+    let mut owner = match args.cell.clock() {
+        ClockKind::Realtime => None,
+        ClockKind::Sim => {
+            let clock = clock::observe_sim(&ipc).context("opening the simulated clock")?;
+            Some(clock.own((cell.sim.stall_timeout_ms * 1e6) as u64))
+        }
+    };
+    info!(scenario = %scenario.scenario.name, watchdog_ms = watchdog_ns as f64 / 1e6, clock = args.cell.clock().name(), "world_sim running");
     notify::ready();
-    let mut timer = rt::PeriodicTimer::start(streams::ROBOT_STATE.spec.period_ns());
+    let (mut wall, mut timer) = (clock::Clock::realtime(), clock::Ticker::new(period_ns));
+    let mut departures = Vec::new();
+    if let Some(owner) = owner.as_mut() {
+        // The first state is there before anyone runs; time starts once all are on the clock.
+        let now = clock::now_ns();
+        state.publish(now, |s| world.fill_state(s))?;
+        truth.publish(now, |t| world.fill_truth(t))?;
+        let missing = owner.wait_for_start(3 * (cell.sim.stall_timeout_ms * 1e6) as u64);
+        if missing > 0 {
+            warn!(
+                missing,
+                "simulated time starts without every announced participant"
+            );
+        }
+    }
     let mut tick = 0u64;
     while shutdown.requested().is_none() {
-        let wake = timer.wait();
-        let now = monotonic_ns();
-        commands.poll(now);
+        // Real time: the timer's deadline. Simulated time: the next instant, once every
+        // participant has finished this one (the command for this tick included).
+        let (now, periods) = match owner.as_mut() {
+            None => {
+                let wake = timer.wait(&mut wall)?;
+                (wake.now_ns, wake.missed_periods + 1)
+            }
+            Some(owner) => {
+                if owner.run_instant(&mut departures) == 0 {
+                    // Nobody left on the clock (a cell that is stopping): time goes on at
+                    // the wall's pace instead of racing ahead.
+                    timer.wait(&mut wall)?;
+                }
+                for d in departures.drain(..) {
+                    warn!("simulated clock: {d:?}");
+                }
+                (clock::now_ns() + period_ns, 1)
+            }
+        };
+        commands.poll(clock::now_ns());
         let command = commands.sample().map(JointCommand::from);
-        let events = world.advance(now, command.as_ref(), wake.missed_periods + 1);
+        let events = world.advance(now, command.as_ref(), periods);
+        if let Some(owner) = owner.as_mut() {
+            owner.advance_to(now);
+        }
         log_events(&events, &world);
         state
             .publish(now, |s| world.fill_state(s))

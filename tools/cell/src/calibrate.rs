@@ -7,10 +7,9 @@
 //! the bit seats on the screw, and put the flange translation between the two poses, in the
 //! SA-end flange frame, into `[tightening] approach` (README, "Touch calibration").
 
-use crate::launcher::Session;
+use crate::launcher::{clock_of, Session, StartOptions};
 use anyhow::{bail, Context, Result};
 use cell_runtime::cli::CellArgs;
-use cell_runtime::clock::monotonic_ns;
 use nalgebra::{Point3, Vector3};
 use shared_types::config::CellConfig;
 use shared_types::robot::{link_frames, JointVector};
@@ -18,7 +17,6 @@ use shared_types::samples::Mode;
 use shared_types::scenario::Scenario;
 use shared_types::streams;
 use std::path::PathBuf;
-use std::time::Duration;
 
 /// How far past the screw tip the taught pose presses the bit [m]: a seated bit, well inside
 /// the sprung holder's travel.
@@ -50,7 +48,13 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
     let dir = tempfile::tempdir()?;
     let teaching_path = dir.path().join("teaching.toml");
     std::fs::write(&teaching_path, toml::to_string(&teaching)?)?;
-    let mut session = Session::start(&teaching_path, &teaching, &ipc, &args.scenario, true, None)?;
+    let options = StartOptions {
+        arm: true,
+        tap: None,
+        clock: clock_of(&args.cell, &teaching)?,
+        pace_realtime: false,
+    };
+    let mut session = Session::start(&teaching_path, &teaching, &ipc, &args.scenario, options)?;
     let mut state = session.node.latest(&streams::ROBOT_STATE, None)?;
     let mut truth = session.node.latest(&streams::WORLD_TRUTH, None)?;
     let mut screws = session.node.latest(&streams::VISION_SCREWS, None)?;
@@ -59,7 +63,7 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         if let Some(reason) = session.step()? {
             break Err(reason);
         }
-        let now = monotonic_ns();
+        let now = session.now_ns();
         state.poll(now);
         truth.poll(now);
         screws.poll(now);
@@ -73,7 +77,7 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         if now > deadline {
             break Err("SA never ended before the scenario's timeout".to_string());
         }
-        std::thread::sleep(Duration::from_millis(2));
+        session.wait_poll();
     };
     session.stop("taught");
     let (hole, q_sa) = match end {

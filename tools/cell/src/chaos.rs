@@ -8,14 +8,15 @@
 //! when the arm stood still, how far the tool travelled, collisions and limit violations;
 //! then it undoes the fault (the launcher restarts killed processes), re-arms and goes on.
 
-use crate::launcher::Session;
-use anyhow::{Context, Result};
+use crate::launcher::{Session, StartOptions};
+use anyhow::{bail, Context, Result};
 use cell_runtime::cli::CellArgs;
 use cell_runtime::clock::monotonic_ns;
 use cell_runtime::ports::{Every, Latest};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shared_types::config::CellConfig;
+use shared_types::config::ClockKind;
 use shared_types::robot::{link_frames, JointVector};
 use shared_types::samples::{
     command_flags, ControllerStatus, HaltReason, Mode, RobotCommand, RobotState,
@@ -166,7 +167,18 @@ struct Probe {
 pub fn run(args: ChaosArgs) -> Result<i32> {
     let (config, ipc) = args.cell.load()?;
     let scenario: shared_types::scenario::Scenario = cell_runtime::config::load(&args.scenario)?;
-    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, true, None)?;
+    // Faults are timed on the wall (a freeze, a starvation duty cycle), so the campaign runs
+    // the cell on real time.
+    if args.cell.clock == Some(ClockKind::Sim) {
+        bail!("--clock sim: cell chaos times its faults on the wall and runs on real time only");
+    }
+    let options = StartOptions {
+        arm: true,
+        tap: None,
+        clock: ClockKind::Realtime,
+        pace_realtime: false,
+    };
+    let mut session = Session::start(&args.cell.config, &config, &ipc, &args.scenario, options)?;
     let mut probe = Probe {
         status: session.node.every(&streams::CONTROLLER_STATUS)?,
         commands: session.node.every(&streams::ROBOT_COMMAND)?,

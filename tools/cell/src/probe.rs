@@ -7,10 +7,10 @@
 use anyhow::{Context, Result};
 use cell_runtime::cli::CellArgs;
 use cell_runtime::clock::monotonic_ns;
+use cell_runtime::clock::{Clock, Ticker};
 use cell_runtime::liveness::Liveness;
 use cell_runtime::node::CellNode;
 use cell_runtime::ports::Wake;
-use cell_runtime::rt::PeriodicTimer;
 use cell_runtime::signals::Shutdown;
 use shared_types::samples::{encoding, CameraImage, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::streams;
@@ -124,10 +124,10 @@ fn publish(args: PublishArgs) -> Result<i32> {
         .publisher(&streams::CAMERA_IMAGE)
         .context("opening camera/image")?;
     cell_runtime::notify::ready();
-    let mut timer = PeriodicTimer::start((1e9 / args.rate) as u64);
+    let (mut clock, mut timer) = (Clock::realtime(), Ticker::new((1e9 / args.rate) as u64));
     while shutdown.requested().is_none() && args.count.is_none_or(|n| publisher.next_sequence() < n)
     {
-        timer.wait();
+        timer.wait(&mut clock)?;
         let sequence = publisher.next_sequence();
         publisher
             .publish(monotonic_ns(), |frame| fill_frame(frame, sequence))

@@ -1,13 +1,14 @@
 //! `cell bench tap`: does the tap move the controller's jitter? One run, two phases with the
-//! same load: a 1 kHz `PeriodicTimer` loop publishing robot/state and controller/status (as the
+//! same load: a 1 kHz `Ticker` loop publishing robot/state and controller/status (as the
 //! controller does) plus a 30 Hz camera publisher, first with no tap, then with a `cell tap`
 //! child recording everything. Prints the loop's wake-up p99 of both phases and their ratio.
 
 use anyhow::Context;
 use bytemuck::Zeroable;
 use cell_runtime::clock::monotonic_ns;
+use cell_runtime::clock::{Clock, Ticker};
 use cell_runtime::node::{CellNode, IpcSettings};
-use cell_runtime::rt::{setup_rt_thread, PeriodicTimer};
+use cell_runtime::rt::setup_rt_thread;
 use shared_types::samples::*;
 use shared_types::streams;
 use std::path::{Path, PathBuf};
@@ -52,9 +53,9 @@ fn loop_child(ipc: &IpcSettings, seconds: f64, priority: i32) -> anyhow::Result<
     let ticks = (seconds * 1e9 / period as f64) as usize;
     let mut latencies = Vec::with_capacity(ticks);
     let rt = setup_rt_thread(priority, 256 * 1024);
-    let mut timer = PeriodicTimer::start(period);
+    let (mut clock, mut timer) = (Clock::realtime(), Ticker::new(period));
     for i in 0..ticks {
-        let tick = timer.wait();
+        let tick = timer.wait(&mut clock)?;
         latencies.push(tick.wakeup_latency_ns);
         let phase = i as f64 * 1e-3;
         let now = monotonic_ns();
@@ -82,11 +83,12 @@ fn loop_child(ipc: &IpcSettings, seconds: f64, priority: i32) -> anyhow::Result<
 fn camera_child(ipc: &IpcSettings, seconds: f64) -> anyhow::Result<i32> {
     let node = CellNode::create("bench_camera", ipc)?;
     let mut camera = node.publisher(&streams::CAMERA_IMAGE)?;
-    let mut timer = PeriodicTimer::start(streams::CAMERA_IMAGE.spec.period_ns());
+    let mut timer = Ticker::new(streams::CAMERA_IMAGE.spec.period_ns());
+    let mut clock = Clock::realtime();
     let end = monotonic_ns() + (seconds * 1e9) as u64;
     let mut n = 0u8;
     while monotonic_ns() < end {
-        timer.wait();
+        timer.wait(&mut clock)?;
         n = n.wrapping_add(1);
         let _ = camera.publish(monotonic_ns(), |f| {
             f.q_at_capture = [0.0; JOINTS];
@@ -230,6 +232,7 @@ pub fn run(args: BenchTapArgs) -> anyhow::Result<i32> {
     let common = cell_runtime::cli::CellArgs::to_child_args(
         &args.cell.config,
         &IpcSettings::new(&root, &prefix)?,
+        shared_types::config::ClockKind::Realtime,
     );
     let off = phase(&exe, &common, args.seconds, None)?;
     let out: PathBuf = dir.join("bench_tap.mcap");

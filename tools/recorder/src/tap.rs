@@ -2,7 +2,7 @@
 
 use crate::channels::{open_channels, AnyChannel, ChannelOpenError};
 use crate::recorder::{write_options, FoxgloveSettings, RecordError, Recorder, StreamCounts};
-use cell_runtime::clock::monotonic_ns;
+use cell_runtime::clock::{monotonic_ns, Clock};
 use cell_runtime::node::{CellNode, IpcSettings, NodeCreateError};
 use shared_types::config::CellConfig;
 use shared_types::streams::{self, STREAMS};
@@ -209,9 +209,14 @@ fn realtime_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-fn start_metadata(streams: &[&str]) -> BTreeMap<String, String> {
+fn start_metadata(streams: &[&str], clock: &Clock) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
-    m.insert("clock".into(), "CLOCK_MONOTONIC".into());
+    let name = match clock.is_sim() {
+        true => "simulated (world_sim's clock, ns)",
+        false => "CLOCK_MONOTONIC",
+    };
+    m.insert("clock".into(), name.into());
+    m.insert("clock_at_start_ns".into(), clock.now_ns().to_string());
     m.insert("log_time".into(), "sample header publish_time_ns".into());
     m.insert("publish_time".into(), "sample header source_time_ns".into());
     m.insert("monotonic_at_start_ns".into(), monotonic_ns().to_string());
@@ -232,10 +237,13 @@ fn progress_line(elapsed: f64, channels: &[Box<dyn AnyChannel<BufWriter<File>>>]
 }
 
 /// Records until `stop()` says so or the duration passes; `on_ready` runs once every stream
-/// is subscribed. The caller decides the process priority (see [`run`]).
+/// is subscribed. Polls and log times follow `clock`: on simulated time the tap is a
+/// participant of the barrier, so it keeps every sample however fast the cell runs. The
+/// caller decides the process priority (see [`run`]).
 pub fn record(
     ipc: &IpcSettings,
     options: &TapOptions,
+    clock: &mut Clock,
     stop: &dyn Fn() -> bool,
     on_ready: impl FnOnce(),
 ) -> Result<TapSummary, TapError> {
@@ -253,18 +261,18 @@ pub fn record(
         write_options(options.zstd_level),
         options.foxglove.clone(),
         FLUSH_PERIOD_NS,
-        start_metadata(&options.streams),
+        start_metadata(&options.streams, clock),
     )
     .map_err(werr)?;
     let node = CellNode::create("tap", ipc)?;
     let selected = |name: &str| options.streams.contains(&name);
     let mut channels = open_channels(&node, &mut recorder, &selected)?;
     on_ready();
-    let start = monotonic_ns();
+    let start = clock.now_ns();
     let mut next_progress = options.progress.map(|p| start + p.as_nanos() as u64);
     let end = options.duration.map(|d| start + d.as_nanos() as u64);
     loop {
-        let now = monotonic_ns();
+        let now = clock.now_ns();
         for c in channels.iter_mut() {
             c.poll(now, &mut recorder).map_err(werr)?;
         }
@@ -278,10 +286,18 @@ pub fn record(
         if stop() || end.is_some_and(|e| now >= e) {
             break;
         }
-        std::thread::sleep(options.poll_period);
+        if clock.is_sim() {
+            // Interrupted: look at stop() again; the owner gone: nothing more will come.
+            let next = now + options.poll_period.as_nanos() as u64;
+            if clock.sleep_until(next, true) == Err(cell_runtime::clock::ClockStop::OwnerGone) {
+                break;
+            }
+        } else {
+            std::thread::sleep(options.poll_period);
+        }
     }
     // One last drain, so what arrived during the final sleep is kept.
-    let now = monotonic_ns();
+    let now = clock.now_ns();
     for c in channels.iter_mut() {
         c.poll(now, &mut recorder).map_err(werr)?;
     }
@@ -331,7 +347,15 @@ pub fn run(args: TapArgs) -> anyhow::Result<i32> {
         );
         cell_runtime::notify::ready();
     };
-    let summary = record(&ipc, &options, &|| shutdown.requested().is_some(), ready)?;
+    let mut clock = Clock::join(
+        args.cell.clock(),
+        &ipc,
+        "tap",
+        cell_runtime::sim_clock::Rank::Recorder,
+        &[],
+    )?;
+    let stop = || shutdown.requested().is_some();
+    let summary = record(&ipc, &options, &mut clock, &stop, ready)?;
     println!("{}", summary_json(&options.out, &summary));
     Ok(0)
 }

@@ -86,12 +86,88 @@ pub fn circle_hull(
     e2: Vector3<f64>,
     radius: f64,
 ) -> impl Iterator<Item = Point3<f64>> {
-    const SIDES: usize = 16;
+    const SIDES: usize = HULL_SIDES;
     let r = radius / (core::f64::consts::PI / SIDES as f64).cos();
     (0..SIDES).map(move |i| {
         let a = i as f64 * core::f64::consts::TAU / SIDES as f64;
         centre + (e1 * a.cos() + e2 * a.sin()) * r
     })
+}
+
+/// Corners of a [`circle_hull`].
+pub const HULL_SIDES: usize = 16;
+
+/// The outline of a convex body in the image: the convex hull of its corners' projections,
+/// so that a row is searched only where the body can be (the tool covers a thin band of its
+/// bounding box). Conservative: it contains the body's silhouette.
+#[derive(Debug, Clone, Copy)]
+pub struct Outline {
+    corners: [[f64; 2]; 2 * HULL_SIDES],
+    n: usize,
+}
+
+impl Outline {
+    /// The hull of the projections of `points` (at most `2 * HULL_SIDES`), or `None` when one
+    /// lies behind the camera plane (the caller then searches the whole span).
+    pub fn of(k: &CameraConfig, points: impl IntoIterator<Item = Point3<f64>>) -> Option<Outline> {
+        let mut px = [[0.0; 2]; 2 * HULL_SIDES];
+        let mut n = 0;
+        for p in points.into_iter().take(px.len()) {
+            px[n] = project(k, &p)?;
+            n += 1;
+        }
+        // Andrew's monotone chain.
+        let pts = &mut px[..n];
+        pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+            (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+        };
+        let mut hull = [[0.0; 2]; 2 * HULL_SIDES + 1];
+        let mut h = 0;
+        for pass in 0..2 {
+            let start = h;
+            for i in 0..n {
+                let p = if pass == 0 { pts[i] } else { pts[n - 1 - i] };
+                while h >= start + 2 && cross(hull[h - 2], hull[h - 1], p) <= 0.0 {
+                    h -= 1;
+                }
+                hull[h] = p;
+                h += 1;
+            }
+            h -= 1;
+        }
+        let mut corners = [[0.0; 2]; 2 * HULL_SIDES];
+        let n = h.min(corners.len());
+        corners[..n].copy_from_slice(&hull[..n]);
+        Some(Outline { corners, n })
+    }
+
+    /// The columns `[u0, u1)` where row `v` may meet the body (a margin included).
+    pub fn columns(&self, v: usize) -> Option<(usize, usize)> {
+        let y = v as f64;
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for i in 0..self.n {
+            let (p, q) = (self.corners[i], self.corners[(i + 1) % self.n]);
+            if y < p[1].min(q[1]) || y > p[1].max(q[1]) {
+                continue;
+            }
+            let xs = match q[1] - p[1] {
+                dy if dy.abs() < 1e-12 => [p[0], q[0]],
+                dy => [p[0] + (y - p[1]) * (q[0] - p[0]) / dy; 2],
+            };
+            for x in xs {
+                (lo, hi) = (lo.min(x), hi.max(x));
+            }
+        }
+        if lo > hi {
+            return None;
+        }
+        let clip = |x: f64| (x.max(0.0) as usize).min(IMAGE_WIDTH);
+        Some((
+            clip((lo - SPAN_MARGIN_PX).floor()),
+            clip((hi + SPAN_MARGIN_PX).ceil() + 1.0),
+        ))
+    }
 }
 
 /// Two unit vectors perpendicular to the unit `axis` and to each other.

@@ -23,7 +23,7 @@ mod tables;
 pub use geometry::{project, Span, ToolCylinder, ToolHit, NEAR_M};
 pub use tables::{TEXEL_M, TEXTURE_SIZE};
 
-use geometry::{circle_hull, perpendiculars, span_of};
+use geometry::{circle_hull, perpendiculars, span_of, Outline};
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -156,6 +156,7 @@ struct Frame {
     hole_count: usize,
     tool: ToolCylinder,
     tool_span: Option<Span>,
+    tool_outline: Option<Outline>,
     gain: f32,
     noise_offsets_seed: u64,
 }
@@ -170,7 +171,8 @@ pub struct SimRenderer {
     noise_scale: f32,
     flicker_phase: [f64; 2],
     footprint_scale: f32,
-    row: Vec<f32>,
+    /// Scratch rows of the two drawing threads.
+    rows: [Vec<f32>; 2],
     light_col: Vec<f32>,
     frame: Frame,
 }
@@ -195,7 +197,7 @@ impl SimRenderer {
             noise_scale: setup.camera_sigma as f32 / tables::NOISE_UNITS_PER_SIGMA,
             flicker_phase,
             footprint_scale: (1.0 / (setup.camera.fx * setup.camera.fy).sqrt()) as f32,
-            row: vec![0.0; IMAGE_WIDTH],
+            rows: [vec![0.0; IMAGE_WIDTH], vec![0.0; IMAGE_WIDTH]],
             light_col: vec![0.0; IMAGE_WIDTH],
             frame: Frame::default(),
             robot,
@@ -321,12 +323,16 @@ impl SimRenderer {
                 })
                 .flatten();
         }
-        (frame.tool, frame.tool_span) = self.tool_in_camera(&c_t_b, b_t_e);
+        (frame.tool, frame.tool_span, frame.tool_outline) = self.tool_in_camera(&c_t_b, b_t_e);
         frame
     }
 
-    /// The tool cylinder in frame C and the image span that can show it.
-    fn tool_in_camera(&self, c_t_b: &Pose, b_t_e: &Pose) -> (ToolCylinder, Option<Span>) {
+    /// The tool cylinder in frame C, the image span that can show it, and its outline.
+    fn tool_in_camera(
+        &self,
+        c_t_b: &Pose,
+        b_t_e: &Pose,
+    ) -> (ToolCylinder, Option<Span>, Option<Outline>) {
         let e_t_tool = &self.robot.e_t_tool;
         let axis_e = e_t_tool.rotation.matrix().column(2).into_owned();
         let tip_e = e_t_tool.translation.vector;
@@ -358,15 +364,13 @@ impl SimRenderer {
             }
         };
         if tip.z < z_min && back.z < z_min {
-            return (tool, None);
+            return (tool, None, None);
         }
         let (a, b) = (clip(tip, back), clip(back, tip));
         let (e1, e2) = perpendiculars(&axis);
-        let span = span_of(
-            &self.setup.camera,
-            circle_hull(a, e1, e2, radius).chain(circle_hull(b, e1, e2, radius)),
-        );
-        (tool, span)
+        let hull = || circle_hull(a, e1, e2, radius).chain(circle_hull(b, e1, e2, radius));
+        let span = span_of(&self.setup.camera, hull());
+        (tool, span, Outline::of(&self.setup.camera, hull()))
     }
 
     /// Overall brightness at `time_ns`: gain times the slow flicker.
@@ -387,32 +391,61 @@ impl SimRenderer {
         for (u, l) in self.light_col.iter_mut().enumerate() {
             *l = f.gain * g * GRADIENT_DIRECTION.0 * (u as f32 / (IMAGE_WIDTH - 1) as f32 - 0.5);
         }
+        // The noise offsets are drawn in row order first, so the image does not depend on how
+        // the rows are shared out.
         let mut rng = ChaCha8Rng::seed_from_u64(f.noise_offsets_seed);
-        for (v, out) in pixels.chunks_exact_mut(IMAGE_WIDTH).enumerate() {
+        let mut offsets = [0usize; IMAGE_HEIGHT];
+        for o in offsets.iter_mut() {
+            *o = rng.random_range(0..tables::NOISE_LEN);
+        }
+        // Two bands of rows on two threads: on simulated time the whole cell waits for this
+        // frame, and the other core is free.
+        let mut rows = std::mem::take(&mut self.rows);
+        let [upper_row, lower_row] = &mut rows;
+        let (upper, lower) = pixels.split_at_mut(IMAGE_BYTES / 2);
+        let this = &*self;
+        std::thread::scope(|scope| {
+            scope.spawn(|| this.draw_band(&f, 0, upper, upper_row, &offsets));
+            this.draw_band(&f, IMAGE_HEIGHT / 2, lower, lower_row, &offsets);
+        });
+        self.rows = rows;
+    }
+
+    /// Draws the rows from `first` on into `out` (whole rows), with `row` as scratch.
+    fn draw_band(
+        &self,
+        f: &Frame,
+        first: usize,
+        out: &mut [u8],
+        row: &mut [f32],
+        offsets: &[usize; IMAGE_HEIGHT],
+    ) {
+        let g = self.setup.lighting.gradient as f32;
+        for (i, out) in out.chunks_exact_mut(IMAGE_WIDTH).enumerate() {
+            let v = first + i;
             let d0 = add(f.d00, scale(f.dv, v as f32));
-            self.flank_row(&f, d0);
+            self.flank_row(row, f, d0);
             for h in &f.holes[..f.hole_count] {
                 if let Some(s) = h.hole.filter(|s| s.has_row(v)) {
-                    self.hole_row(&f, d0, h, s);
+                    self.hole_row(row, f, d0, h, s);
                 }
                 if let Some(s) = h.screw.filter(|s| s.has_row(v)) {
-                    self.screw_row(&f, d0, h, s);
+                    self.screw_row(row, f, d0, h, s);
                 }
             }
             if let Some(s) = f.tool_span.filter(|s| s.has_row(v)) {
-                self.tool_row(&f, v, s);
+                self.tool_row(row, f, v, s);
             }
             let light_row = f.gain
                 * (1.0 + g * GRADIENT_DIRECTION.1 * (v as f32 / (IMAGE_HEIGHT - 1) as f32 - 0.5));
-            let offset = rng.random_range(0..tables::NOISE_LEN);
-            self.finish_row(light_row, offset, out);
+            self.finish_row(row, light_row, offsets[v], out);
         }
     }
 
     /// Step 1: the textured flank (or the background where the ray misses it). The texture
     /// coordinates are exact every [`SUBSPAN`] pixels and linear in between (the perspective
     /// error over 16 px is far below a texel); the features are drawn from exact hits.
-    fn flank_row(&mut self, f: &Frame, d0: [f32; 3]) {
+    fn flank_row(&self, row: &mut [f32], f: &Frame, d0: [f32; 3]) {
         let inv_texel = (1.0 / TEXEL_M) as f32;
         let texel_at = |u: usize| -> Option<[f32; 2]> {
             let d = add(d0, scale(f.du, u as f32));
@@ -425,7 +458,7 @@ impl SimRenderer {
             })
         };
         let mut left = texel_at(0);
-        for (i, chunk) in self.row.chunks_exact_mut(SUBSPAN).enumerate() {
+        for (i, chunk) in row.chunks_exact_mut(SUBSPAN).enumerate() {
             let right = texel_at((i + 1) * SUBSPAN);
             match (left, right) {
                 (Some(a), Some(b)) => {
@@ -454,7 +487,7 @@ impl SimRenderer {
     }
 
     /// Step 2: a dark hole, anti-aliased over the pixel's footprint on the plane.
-    fn hole_row(&mut self, f: &Frame, d0: [f32; 3], h: &HoleFeature, s: Span) {
+    fn hole_row(&self, row: &mut [f32], f: &Frame, d0: [f32; 3], h: &HoleFeature, s: Span) {
         let r = (self.setup.flank.hole_diameter_m / 2.0) as f32;
         for u in s.u0..s.u1 {
             let d = add(d0, scale(f.du, u as f32));
@@ -466,14 +499,14 @@ impl SimRenderer {
             let footprint = t * self.footprint_scale / d[1].abs().sqrt();
             let cover = coverage((dx * dx + dz * dz).sqrt() - r, footprint);
             if cover > 0.0 {
-                let p = &mut self.row[u];
+                let p = &mut row[u];
                 *p += (HOLE_GREY - *p) * cover;
             }
         }
     }
 
     /// Step 3: the screw's shaft, then its tip disc, brighter at the centre.
-    fn screw_row(&mut self, f: &Frame, d0: [f32; 3], h: &HoleFeature, s: Span) {
+    fn screw_row(&self, row: &mut [f32], f: &Frame, d0: [f32; 3], h: &HoleFeature, s: Span) {
         let r = (self.setup.flank.screw_diameter_m / 2.0) as f32;
         for u in s.u0..s.u1 {
             let d = add(d0, scale(f.du, u as f32));
@@ -488,7 +521,7 @@ impl SimRenderer {
                 f.centre[2] + t_tip * d[2] - h.z,
             ];
             let w = [(t_flank - t_tip) * d[0], (t_flank - t_tip) * d[2]];
-            let p = &mut self.row[u];
+            let p = &mut row[u];
             let (ww, aw, aa) = (
                 w[0] * w[0] + w[1] * w[1],
                 a[0] * w[0] + a[1] * w[1],
@@ -523,11 +556,18 @@ impl SimRenderer {
     }
 
     /// Step 4: the tool, where it lies in front of the flank.
-    fn tool_row(&mut self, f: &Frame, v: usize, s: Span) {
+    fn tool_row(&self, row: &mut [f32], f: &Frame, v: usize, s: Span) {
         let k = &self.setup.camera;
         let yn = ((v as f64 - k.cy) / k.fy) as f32;
         let (fx, cx) = (k.fx as f32, k.cx as f32);
-        for u in s.u0..s.u1 {
+        let (u0, u1) = match f.tool_outline {
+            Some(outline) => match outline.columns(v) {
+                Some((u0, u1)) => (u0.max(s.u0), u1.min(s.u1)),
+                None => return,
+            },
+            None => (s.u0, s.u1),
+        };
+        for u in u0..u1 {
             let d_c = [(u as f32 - cx) / fx, yn, 1.0];
             let Some(hit) = f.tool.hit(d_c) else { continue };
             let d_b = add(add(f.d00, scale(f.dv, v as f32)), scale(f.du, u as f32));
@@ -535,20 +575,15 @@ impl SimRenderer {
             if t_flank > 0.0 && t_flank < hit.depth {
                 continue;
             }
-            self.row[u] = TOOL_GREY.0 + TOOL_GREY.1 * hit.facing;
+            row[u] = TOOL_GREY.0 + TOOL_GREY.1 * hit.facing;
         }
     }
 
     /// Step 5: lighting and sensor noise, then quantisation into the output row.
-    fn finish_row(&self, light_row: f32, offset: usize, out: &mut [u8]) {
+    fn finish_row(&self, row: &[f32], light_row: f32, offset: usize, out: &mut [u8]) {
         let noise = &self.noise[offset..offset + IMAGE_WIDTH];
         let k = self.noise_scale;
-        for (((o, &grey), &lc), &n) in out
-            .iter_mut()
-            .zip(&self.row)
-            .zip(&self.light_col)
-            .zip(noise)
-        {
+        for (((o, &grey), &lc), &n) in out.iter_mut().zip(row).zip(&self.light_col).zip(noise) {
             let v = grey * (light_row + lc) + n as f32 * k;
             *o = (v + 0.5).clamp(0.0, 255.0) as u8;
         }

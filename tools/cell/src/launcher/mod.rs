@@ -3,8 +3,9 @@
 //! Children are looked up beside the `cell` binary, each in a process group of its own (so a
 //! terminal's Ctrl-C reaches only the launcher, which then stops them in order), and each with
 //! PR_SET_PDEATHSIG, so none is orphaned even if the launcher is SIGKILLed. On SIGINT/SIGTERM
-//! or at `--duration`, children are stopped in reverse start order: SIGTERM, then SIGKILL
-//! after the stop timeout, and every one is reaped.
+//! or at `--duration`, the controller is stopped first (it brings the arm to rest while its
+//! inputs live), then the others in reverse start order: SIGTERM, then SIGKILL after the stop
+//! timeout, and every one is reaped.
 
 pub mod observe;
 mod policy;
@@ -12,13 +13,14 @@ pub mod summary;
 
 use anyhow::{bail, Context, Result};
 use cell_runtime::cli::CellArgs;
-use cell_runtime::clock::monotonic_ns;
+use cell_runtime::clock::{monotonic_ns, Clock, ClockStop};
 use cell_runtime::node::{CellNode, IpcSettings};
 use cell_runtime::ports::Publisher;
 use cell_runtime::signals::Shutdown;
+use cell_runtime::sim_clock::{Rank, SimClock};
 use observe::Observer;
 use policy::{on_exit, ExitAction, StartHistory};
-use shared_types::config::CellConfig;
+use shared_types::config::{CellConfig, ClockKind, ProcessRole};
 use shared_types::config::{LauncherConfig, ProcessConfig};
 use shared_types::samples::{HaltReason, RearmRequest};
 use shared_types::scenario::Scenario;
@@ -52,6 +54,24 @@ pub struct RunArgs {
     /// Do not record the streams to DIR/cell.mcap (and draw no DIR/figure3.png).
     #[arg(long)]
     no_tap: bool,
+    /// On simulated time: `fast` runs as fast as the machine allows; `realtime` paces the
+    /// clock to the wall, for watching live (after a machine pause it slips, never catches
+    /// up, never halts).
+    #[arg(long, value_name = "PACE", default_value = "fast", value_parser = ["fast", "realtime"])]
+    pace: String,
+}
+
+/// How `Session::start` runs the cell.
+#[derive(Debug, Clone, Copy)]
+pub struct StartOptions<'a> {
+    /// Arm the controller once at start-up (the operator's start button).
+    pub arm: bool,
+    /// Record every stream into this MCAP file (the recorder starts first, stops last).
+    pub tap: Option<&'a Path>,
+    /// The time base of every process.
+    pub clock: ClockKind,
+    /// On simulated time, pace the clock to the wall.
+    pub pace_realtime: bool,
 }
 
 /// Time the cell keeps running after the last touch, so the retreat and any late collision
@@ -60,7 +80,11 @@ const SETTLE_NS: u64 = 3_000_000_000;
 /// Interval between start-up re-arm requests while the controller refuses them.
 const ARM_RETRY_NS: u64 = 500_000_000;
 
-/// How often the launcher looks at its children.
+/// Simulated time per look at a stopping child: a process stops within a few of these of
+/// the one stopped before it, far inside any staleness budget.
+const STOP_STEP_NS: u64 = 1_000_000;
+
+/// How often the launcher looks at its children (on the cell's clock).
 const POLL: Duration = Duration::from_millis(20);
 
 struct Managed {
@@ -79,6 +103,8 @@ struct Launcher {
     processes: Vec<Managed>,
     t0_ns: u64,
     failed: bool,
+    /// The run's wall-clock start, for what `summary.json` reports apart as `wall`.
+    wall_t0_ns: u64,
 }
 
 /// A running cell: the supervised processes plus the streams `cell run` watches.
@@ -90,43 +116,65 @@ pub struct Session {
     pub observer: Observer,
     arm: Option<Publisher<RearmRequest>>,
     last_arm_ns: u64,
+    /// The cell's clock: the launcher is a participant on simulated time.
+    pub clock: Clock,
+    drops_seen: Vec<(String, u32)>,
+    participants_at_stop: Vec<cell_runtime::sim_clock::ParticipantInfo>,
 }
 
 impl Session {
     /// Starts every process of `config` (the file at `config_path`), handing `scenario` to
-    /// those that take one, and arms the controller once at start-up when `arm` is set.
-    /// With `tap`, the recorder runs first (and so stops last) and writes that MCAP file.
+    /// those that take one. On simulated time the launcher makes the cell's clock first,
+    /// announcing how many participants world_sim must wait for, and joins it itself.
     pub fn start(
         config_path: &Path,
         config: &CellConfig,
         ipc: &IpcSettings,
         scenario: &Path,
-        arm: bool,
-        tap: Option<&Path>,
+        options: StartOptions<'_>,
     ) -> Result<Session> {
         let config_path = std::fs::canonicalize(config_path)?;
         let scenario_path = std::fs::canonicalize(scenario).unwrap_or(scenario.to_path_buf());
         let mut specs = config.launcher.processes.clone();
-        if let Some(file) = tap {
+        if let Some(file) = options.tap {
             specs.insert(0, tap_process(file));
         }
         let processes = resolve_binaries(&specs, &binary_dir()?)?;
-        let t0_ns = monotonic_ns();
+        let clock = match options.clock {
+            ClockKind::Realtime => Clock::realtime(),
+            ClockKind::Sim => {
+                // Every process but the simulated robot (the owner), plus this launcher.
+                let owners = specs
+                    .iter()
+                    .filter(|p| p.role == ProcessRole::Robot)
+                    .count();
+                let expected = (specs.len() - owners + 1) as u32;
+                SimClock::create(ipc, expected, options.pace_realtime)
+                    .context("creating the simulated clock")?;
+                Clock::join(ClockKind::Sim, ipc, "launcher", Rank::Operator, &[])?
+            }
+        };
+        let t0_ns = clock.now_ns();
         let mut launcher = Launcher {
             config: config.launcher.clone(),
-            child_args: CellArgs::to_child_args(&config_path, ipc),
+            child_args: CellArgs::to_child_args(&config_path, ipc, options.clock),
             scenario_args: vec!["--scenario".into(), scenario_path.display().to_string()],
             processes,
             t0_ns,
             failed: false,
+            wall_t0_ns: monotonic_ns(),
         };
         launcher.say(&format!(
-            "cell {:?}: iceoryx2 root {} prefix {}",
-            config.cell.name, ipc.root_path, ipc.prefix
+            "cell {:?}: iceoryx2 root {} prefix {}, {} time",
+            config.cell.name,
+            ipc.root_path,
+            ipc.prefix,
+            options.clock.name()
         ));
         let node = CellNode::create(&format!("cell-run-{}", std::process::id()), ipc)?;
         let observer = Observer::new(&node, t0_ns).context("observing the cell")?;
-        let arm = arm
+        let arm = options
+            .arm
             .then(|| node.publisher(&streams::OPERATOR_REARM))
             .transpose()?;
         for i in 0..launcher.processes.len() {
@@ -138,7 +186,69 @@ impl Session {
             observer,
             arm,
             last_arm_ns: 0,
+            clock,
+            drops_seen: Vec::new(),
+            participants_at_stop: Vec::new(),
         })
+    }
+
+    /// The participants of the simulated clock and their wall-clock figures (as they were
+    /// when the cell was told to stop, once it was).
+    pub fn participants(&self) -> Vec<cell_runtime::sim_clock::ParticipantInfo> {
+        match (
+            &self.participants_at_stop[..],
+            cell_runtime::clock::simulated(),
+        ) {
+            ([], Some(sim)) => sim.participants(),
+            (seen, _) => seen.to_vec(),
+        }
+    }
+
+    /// Now on the cell's clock [ns].
+    pub fn now_ns(&self) -> u64 {
+        self.clock.now_ns()
+    }
+
+    /// Seconds of wall time since the session started.
+    pub fn wall_elapsed_s(&self) -> f64 {
+        (monotonic_ns() - self.launcher.wall_t0_ns) as f64 / 1e9
+    }
+
+    /// Waits one launcher period on the cell's clock. On simulated time this is the
+    /// launcher's turn at the barrier; a signal or a dead world_sim ends it early (the next
+    /// step then sees why).
+    pub fn wait_poll(&mut self) {
+        if !self.clock.is_sim() {
+            std::thread::sleep(POLL);
+            return;
+        }
+        let next = self.clock.now_ns() + POLL.as_nanos() as u64;
+        match self.clock.sleep_until(next, true) {
+            Ok(_) | Err(ClockStop::Interrupted) => {}
+            // world_sim is gone: its exit ends the run at the next reap.
+            Err(ClockStop::OwnerGone) => std::thread::sleep(POLL),
+        }
+    }
+
+    /// Says so when the simulated clock drops a participant for stalling.
+    fn report_drops(&mut self) {
+        let Some(sim) = cell_runtime::clock::simulated() else {
+            return;
+        };
+        for p in sim.participants() {
+            let seen = self.drops_seen.iter_mut().find(|(n, _)| *n == p.name);
+            let before = seen.as_ref().map_or(0, |(_, d)| *d);
+            if p.drops > before {
+                self.launcher.say(&format!(
+                    "{} (pid {}) made no progress for [sim] stall_timeout_ms of wall time: dropped from the simulated clock, which goes on without it",
+                    p.name, p.pid
+                ));
+            }
+            match seen {
+                Some(s) => s.1 = p.drops,
+                None => self.drops_seen.push((p.name.clone(), p.drops)),
+            }
+        }
     }
 
     /// When the session started [ns].
@@ -154,11 +264,12 @@ impl Session {
     /// One supervision step: observe, arm at start-up, reap and restart. Returns why the run
     /// must end when a process's exit ends it.
     pub fn step(&mut self) -> Result<Option<String>> {
-        let now = monotonic_ns();
+        let now = self.clock.now_ns();
         let launcher = &self.launcher;
         self.observer.poll(now, &mut |line| launcher.say(&line));
         self.arm_at_start_up(now)?;
-        let reason = self.launcher.supervise()?;
+        self.report_drops();
+        let reason = self.launcher.supervise(now)?;
         if reason.is_some() {
             self.launcher.failed = true;
         }
@@ -192,13 +303,24 @@ impl Session {
         Ok(())
     }
 
-    /// Stops every process (reverse order) and takes the last samples.
+    /// Takes the last samples, then stops every process (the controller first). On simulated
+    /// time the launcher stays on the clock while it waits, so time moves one step per look.
     pub fn stop(&mut self, reason: &str) {
-        self.say(&format!("stopping the cell: {reason}"));
-        self.launcher.stop_all();
+        // What the run did ends here: what the processes do while they stop is not part of it.
         let launcher = &self.launcher;
         self.observer
-            .poll(monotonic_ns(), &mut |line| launcher.say(&line));
+            .poll(self.clock.now_ns(), &mut |line| launcher.say(&line));
+        self.participants_at_stop = self.participants();
+        self.say(&format!("stopping the cell: {reason}"));
+        let clock = &mut self.clock;
+        let mut pump = || match clock.is_sim() {
+            true => {
+                let _ = clock.sleep_until(clock.now_ns() + STOP_STEP_NS, false);
+            }
+            false => std::thread::sleep(Duration::from_millis(5)),
+        };
+        self.launcher.stop_all(&mut pump);
+        self.clock.leave();
     }
 
     /// The pid of a running process of the cell, by its `[[launcher.process]]` name.
@@ -255,13 +377,18 @@ pub fn run(args: RunArgs) -> Result<i32> {
     let mcap = (!args.no_tap)
         .then(|| std::path::absolute(out.join("cell.mcap")))
         .transpose()?;
+    let clock = clock_of(&args.cell, &config)?;
     let mut session = Session::start(
         &args.cell.config,
         &config,
         &ipc,
         &args.scenario,
-        !args.no_arm,
-        mcap.as_deref(),
+        StartOptions {
+            arm: !args.no_arm,
+            tap: mcap.as_deref(),
+            clock,
+            pace_realtime: args.pace == "realtime",
+        },
     )?;
     let t0_ns = session.t0_ns();
     let screws = scenario.as_ref().map_or(0, |s| s.operator.insertions.len());
@@ -274,7 +401,7 @@ pub fn run(args: RunArgs) -> Result<i32> {
         if let Some(reason) = session.step()? {
             break reason;
         }
-        let now = monotonic_ns();
+        let now = session.now_ns();
         if screws > 0 && session.observer.touches.len() >= screws {
             let settled = *done_at.get_or_insert(now) + SETTLE_NS;
             if now >= settled {
@@ -287,8 +414,13 @@ pub fn run(args: RunArgs) -> Result<i32> {
         if end_ns.is_some_and(|end| now >= end) {
             break "time is up".to_string();
         }
-        std::thread::sleep(POLL);
+        session.wait_poll();
     };
+    // The run ends here; stopping the processes is not part of it.
+    let (duration_s, wall_duration_s) = (
+        (session.now_ns() - t0_ns) as f64 / 1e9,
+        session.wall_elapsed_s(),
+    );
     session.stop(&reason);
     if let Some(mcap) = &mcap {
         match cell_recorder::plot_figure3(mcap, &out.join("figure3.png")) {
@@ -303,12 +435,16 @@ pub fn run(args: RunArgs) -> Result<i32> {
     let Some(scenario) = scenario else {
         return Ok(if session.failed() { 1 } else { 0 });
     };
-    let duration_s = (monotonic_ns() - t0_ns) as f64 / 1e9;
     let summary = summary::Summary::new(
         &scenario.scenario.name,
         screws,
         &session.observer,
-        duration_s,
+        summary::RunTimes {
+            clock,
+            duration_s,
+            wall_duration_s,
+            participants: session.participants(),
+        },
     );
     summary.write(&out)?;
     session.say(&format!(
@@ -325,6 +461,19 @@ pub fn run(args: RunArgs) -> Result<i32> {
     } else {
         1
     })
+}
+
+/// The clock of a `cell run` or `cell calibrate`: `--clock`, else the config's (`[sim]
+/// clock`, simulated time by default when the launcher runs a simulated robot).
+pub fn clock_of(args: &CellArgs, config: &CellConfig) -> Result<ClockKind> {
+    match args.clock {
+        Some(ClockKind::Sim) if !config.has_simulated_robot() => bail!(
+            "--clock sim: {} has no simulated robot to own the clock (a [[launcher.process]] with role = \"robot\" and takes_scenario = true)",
+            args.config.display()
+        ),
+        Some(kind) => Ok(kind),
+        None => Ok(config.clock()?),
+    }
 }
 
 fn binary_dir() -> Result<PathBuf> {
@@ -368,7 +517,7 @@ fn describe(status: ExitStatus) -> String {
 
 impl Launcher {
     fn say(&self, line: &str) {
-        let t = (monotonic_ns() - self.t0_ns) as f64 / 1e9;
+        let t = cell_runtime::clock::now_ns().saturating_sub(self.t0_ns) as f64 / 1e9;
         println!("cell: t={t:8.3}s {line}");
     }
 
@@ -395,7 +544,7 @@ impl Launcher {
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {}", p.spec.name))?;
-        let now = monotonic_ns();
+        let now = cell_runtime::clock::now_ns();
         p.history.started(now);
         let line = format!("started {} (pid {})", p.spec.name, child.id());
         p.child = Some(child);
@@ -405,8 +554,7 @@ impl Launcher {
     }
 
     /// Reaps exits and applies the policy. Returns why the run must end, if it must.
-    fn supervise(&mut self) -> Result<Option<String>> {
-        let now = monotonic_ns();
+    fn supervise(&mut self, now: u64) -> Result<Option<String>> {
         for i in 0..self.processes.len() {
             let exited = match self.processes[i].child.as_mut() {
                 Some(child) => child.try_wait()?,
@@ -446,17 +594,25 @@ impl Launcher {
         Ok(None)
     }
 
-    /// SIGTERM each child in reverse start order, SIGKILL it after the stop timeout, reap it.
-    fn stop_all(&mut self) {
+    /// SIGTERM each child (the controller first, then in reverse start order), SIGKILL it
+    /// after the stop timeout, reap it.
+    /// `pump` passes the time between looks at a stopping child: a wall-clock sleep, or on
+    /// simulated time the launcher's turn at the barrier, so that the cell's time moves in
+    /// small steps while it stops and no process outlives its inputs for long.
+    fn stop_all(&mut self, pump: &mut dyn FnMut()) {
         let timeout = Duration::from_millis(self.config.stop_timeout_ms);
-        for i in (0..self.processes.len()).rev() {
+        // The controller first, so it brings the arm to rest while its inputs are all alive;
+        // then the rest in reverse start order.
+        let mut order: Vec<usize> = (0..self.processes.len()).rev().collect();
+        order.sort_by_key(|&i| self.processes[i].spec.role != ProcessRole::Controller);
+        for i in order {
             let Some(mut child) = self.processes[i].child.take() else {
                 continue;
             };
             let name = self.processes[i].spec.name.clone();
             // SAFETY: signalling our own child by its pid.
             unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
-            let status = wait_with_timeout(&mut child, timeout).unwrap_or_else(|| {
+            let status = wait_with_timeout(&mut child, timeout, pump).unwrap_or_else(|| {
                 self.say(&format!(
                     "{name} ignored SIGTERM for {} ms; killing it",
                     timeout.as_millis()
@@ -469,7 +625,11 @@ impl Launcher {
     }
 }
 
-fn wait_with_timeout(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
+fn wait_with_timeout(
+    child: &mut Child,
+    timeout: Duration,
+    pump: &mut dyn FnMut(),
+) -> Option<ExitStatus> {
     let deadline = monotonic_ns() + timeout.as_nanos() as u64;
     loop {
         if let Ok(Some(status)) = child.try_wait() {
@@ -478,6 +638,6 @@ fn wait_with_timeout(child: &mut Child, timeout: Duration) -> Option<ExitStatus>
         if monotonic_ns() >= deadline {
             return None;
         }
-        std::thread::sleep(Duration::from_millis(5));
+        pump();
     }
 }

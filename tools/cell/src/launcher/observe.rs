@@ -44,11 +44,18 @@ pub struct FaultHalt {
     pub reason: String,
 }
 
-/// Loop statistics of the controller over the run.
+/// Loop statistics of the controller over the run, on the cell's clock.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ControllerSummary {
-    /// Measured tick rate [Hz].
+    /// Tick rate on the cell's clock [Hz].
     pub rate_hz: f64,
+    /// Ticks run.
+    pub ticks: u64,
+}
+
+/// The controller loop's wall-clock figures over the run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ControllerWall {
     /// Overruns reported by the controller.
     pub overruns: u64,
     /// Wake-up latency p99 (upper bound of its histogram bucket) [us].
@@ -232,6 +239,21 @@ impl Observer {
         };
         let (t0, ticks0) = self.first_status.unwrap_or((0, 0));
         let dt = last.header.source_time_ns.saturating_sub(t0) as f64 / 1e9;
+        ControllerSummary {
+            rate_hz: if dt > 0.0 {
+                (last.ticks - ticks0) as f64 / dt
+            } else {
+                0.0
+            },
+            ticks: last.ticks,
+        }
+    }
+
+    /// The controller loop's wall-clock figures over the run.
+    pub fn controller_wall(&self) -> ControllerWall {
+        let Some(last) = self.last_status else {
+            return ControllerWall::default();
+        };
         let mut compute = self.compute_ns.clone();
         compute.sort_unstable();
         let p99 = compute
@@ -239,12 +261,7 @@ impl Observer {
             .copied()
             .unwrap_or(0);
         let buckets: &[u32; LATENCY_BUCKETS] = &last.wakeup_histogram;
-        ControllerSummary {
-            rate_hz: if dt > 0.0 {
-                (last.ticks - ticks0) as f64 / dt
-            } else {
-                0.0
-            },
+        ControllerWall {
             overruns: last.overruns,
             wakeup_p99_us: cell_runtime::rt::LatencyHistogram::quantile_of(buckets, 0.99) as f64
                 / 1e3,

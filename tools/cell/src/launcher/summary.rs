@@ -1,17 +1,61 @@
 //! `summary.json` of a `cell run`: what the experiment achieved.
 
-use super::observe::{ControllerSummary, FaultHalt, Observer, Transition};
+use super::observe::{ControllerSummary, ControllerWall, FaultHalt, Observer, Transition};
 use anyhow::{Context, Result};
+use cell_runtime::sim_clock::ParticipantInfo;
 use serde::Serialize;
+use shared_types::config::ClockKind;
 use std::path::Path;
 
 /// The largest axis offset at which a touch counts as a success [mm] (the paper's tolerance
 /// is 5 mm; we hold ourselves to 2 mm).
 pub const OFFSET_GOAL_MM: f64 = 2.0;
 
+/// How long a run took, on its clock and on the wall.
+#[derive(Debug, Clone)]
+pub struct RunTimes {
+    /// The cell's clock.
+    pub clock: ClockKind,
+    /// Run time on the cell's clock [s].
+    pub duration_s: f64,
+    /// Run time on the wall [s].
+    pub wall_duration_s: f64,
+    /// The simulated clock's participants (empty on real time).
+    pub participants: Vec<ParticipantInfo>,
+}
+
+/// One participant of the simulated clock, in wall-clock terms.
+#[derive(Debug, Clone, Serialize)]
+pub struct ParticipantWall {
+    /// Its name.
+    pub name: String,
+    /// Instants it was released at.
+    pub releases: u64,
+    /// Wall time it spent on its work while the clock waited for it [s].
+    pub busy_s: f64,
+    /// Times it was dropped for stalling.
+    pub drops: u32,
+}
+
+/// What depends on the machine rather than on the experiment: on simulated time, the only
+/// part of two runs' summaries that may differ.
+#[derive(Debug, Clone, Serialize)]
+pub struct Wall {
+    /// Run time on the wall [s].
+    pub duration_s: f64,
+    /// Cell time over wall time.
+    pub realtime_factor: f64,
+    /// The controller loop's compute and wake-up figures.
+    pub controller: ControllerWall,
+    /// Per participant of the simulated clock.
+    pub participants: Vec<ParticipantWall>,
+}
+
 /// The run's outcome.
 #[derive(Debug, Serialize)]
 pub struct Summary {
+    /// `sim` or `realtime`: the clock every time below is on.
+    pub clock: &'static str,
     /// Scenario name.
     pub scenario: String,
     /// Screws the script inserts.
@@ -32,6 +76,8 @@ pub struct Summary {
     pub fault_halts: Vec<FaultHalt>,
     /// Controller loop statistics.
     pub controller: ControllerSummary,
+    /// Wall-clock figures, reported apart.
+    pub wall: Wall,
 }
 
 impl Summary {
@@ -40,9 +86,21 @@ impl Summary {
         scenario: &str,
         screws_total: usize,
         observer: &Observer,
-        duration_s: f64,
+        times: RunTimes,
     ) -> Summary {
+        let participants = times
+            .participants
+            .iter()
+            .map(|p| ParticipantWall {
+                name: p.name.clone(),
+                releases: p.releases,
+                busy_s: p.busy_wall_ns as f64 / 1e9,
+                drops: p.drops,
+            })
+            .collect();
+        let duration_s = times.duration_s;
         Summary {
+            clock: times.clock.name(),
             scenario: scenario.to_string(),
             screws_total,
             screws_touched: observer.touches.len(),
@@ -56,6 +114,12 @@ impl Summary {
             transitions: observer.transitions.clone(),
             fault_halts: observer.fault_halts.clone(),
             controller: observer.controller_summary(),
+            wall: Wall {
+                duration_s: times.wall_duration_s,
+                realtime_factor: duration_s / times.wall_duration_s.max(1e-9),
+                controller: observer.controller_wall(),
+                participants,
+            },
         }
     }
 
