@@ -31,6 +31,7 @@ demo: build-release
 bench: build-release
 	$(RELEASE)/cell bench ipc --json
 	$(RELEASE)/cell bench control --json
+	$(RELEASE)/cell bench run --json
 	$(CARGO) bench --workspace
 
 lint:

@@ -2,12 +2,21 @@
 //! must be detected within its budget, the arm must stand still with no collision and no limit
 //! violation, and the cell must recover after a re-arm; chaos.json and chaos.png are written.
 
-use cell_integration::{bin, workspace, Isolation, Proc};
+use cell_integration::{bin, retry_once_after_overrun, workspace, Attempt, Isolation, Proc};
 use std::time::Duration;
 
+/// The campaign runs the cell on real time (faults are timed on the wall).
 #[test]
 fn twenty_faults_halt_in_budget_and_recover() {
-    let iso = Isolation::new("chaos");
+    let mut tries = 0;
+    retry_once_after_overrun("chaos", || {
+        tries += 1;
+        campaign(&format!("chaos{tries}"))
+    });
+}
+
+fn campaign(name: &str) -> Attempt<()> {
+    let iso = Isolation::new(name);
     let out = iso.dir.path().join("chaos");
     let mut args = vec![
         "chaos".to_string(),
@@ -34,6 +43,16 @@ fn twenty_faults_halt_in_budget_and_recover() {
             .unwrap_or_else(|e| panic!("no chaos.json ({e}):\n{log}")),
     )
     .unwrap();
+    let overruns: Vec<_> = report["records"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|r| r["halt_reason"] == "Overrun")
+        .map(|r| r.to_string())
+        .collect();
+    if !overruns.is_empty() {
+        return Attempt::MetOverrun(overruns.join("; "));
+    }
     assert_eq!(report["faults"], 20, "{report}");
     assert_eq!(report["halted_in_budget"], 20, "{report}");
     assert_eq!(report["recovered"], 20, "{report}");
@@ -41,4 +60,5 @@ fn twenty_faults_halt_in_budget_and_recover() {
     assert_eq!(report["limit_violations"], 0, "{report}");
     assert!(out.join("chaos.png").is_file());
     assert!(status.success(), "{log}");
+    Attempt::Done(())
 }

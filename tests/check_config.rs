@@ -83,6 +83,19 @@ fn broken_copies_fail_naming_the_key() {
             shipped().replace("[streams.\"robot/state\"]", "[streams.\"robot/stat\"]"),
             "robot/stat",
         ),
+        (
+            "simulated time without a simulated robot",
+            format!(
+                "{}\n[sim]\nclock = \"sim\"\n",
+                shipped().replace("takes_scenario = true", "takes_scenario = false")
+            ),
+            "sim.clock",
+        ),
+        (
+            "a camera latency longer than a frame",
+            format!("{}\n[sim]\ncamera_latency_ms = 50.0\n", shipped()),
+            "sim.camera_latency_ms",
+        ),
     ];
     for (what, text, key) in cases {
         assert_ne!(text, shipped(), "{what}: the edit did not apply");

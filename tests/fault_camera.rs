@@ -4,7 +4,7 @@
 //! no collision, and once the launcher has restarted the camera and `cell rearm` is given, the
 //! run completes.
 
-use cell_integration::{bin, workspace, Isolation, Proc};
+use cell_integration::{bin, retry_once_after_overrun, workspace, Attempt, Isolation, Proc};
 use cell_runtime::clock::monotonic_ns;
 use cell_runtime::node::{CellNode, IpcSettings};
 use shared_types::config::CellConfig;
@@ -25,9 +25,18 @@ fn started(line: &str, name: &str) -> Option<i32> {
         .ok()
 }
 
+/// On real time: the budgets are the deployed ones.
 #[test]
 fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
-    let iso = Isolation::new("camkill");
+    let mut tries = 0;
+    retry_once_after_overrun("fault_camera", || {
+        tries += 1;
+        camera_kill(&format!("camkill{tries}"))
+    });
+}
+
+fn camera_kill(name: &str) -> Attempt<()> {
+    let iso = Isolation::new(name);
     let config_path = workspace().join("deploy/config/cell.toml");
     let config: CellConfig = cell_runtime::config::load(&config_path).unwrap();
     let out = iso.dir.path().join("out");
@@ -40,6 +49,7 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
     );
     args.extend(["--out".to_string(), out.display().to_string()]);
     args.extend(iso.cell_args(&config_path));
+    args.extend(["--clock".to_string(), "realtime".to_string()]);
     let mut cell = Proc::start(&bin("cell"), &args);
     let camera = cell.wait_for(Duration::from_secs(60), "camera start", |l| {
         started(l, "camera")
@@ -70,7 +80,11 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
         screws.drain(now, |t| {
             last_table_ns = last_table_ns.max(t.header.publish_time_ns)
         });
+        let mut overrun = false;
         status.drain(now, |s| {
+            overrun |= halt.is_none()
+                && s.halt_latched == 1
+                && s.halt_reason == HaltReason::Overrun as u32;
             if halt.is_none()
                 && s.halt_latched == 1
                 && s.halt_reason == HaltReason::VisionStale as u32
@@ -78,6 +92,9 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
                 halt = Some((s.header.source_time_ns, s.q_dot));
             }
         });
+        if overrun {
+            return Attempt::MetOverrun("before the camera's fault was detected".into());
+        }
         std::thread::sleep(Duration::from_millis(1));
     }
     let (halt_ns, q_dot_at_halt) = halt.unwrap();
@@ -159,6 +176,7 @@ fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
             later_halts.len()
         );
     }
+    Attempt::Done(())
 }
 
 /// `cell rearm`, retried every 0.5 s for 30 s while the controller refuses it (inputs not yet

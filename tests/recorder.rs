@@ -237,6 +237,7 @@ fn publish_run(ipc: &IpcSettings) -> Sent {
         }
         if i % 150 == 0 {
             let mut r = RearmRequest::zeroed();
+            r.fill(shared_types::samples::HaltReason::AwaitingRearm);
             r.requester_pid = 42;
             send(&mut rearm, &mut sent, &r);
         }

@@ -1,6 +1,8 @@
 //! Issue 7: replaying a recorded run's perception (camera/image and kinect/skeleton) into a
 //! cell without its camera and Kinect drives the real screw vision, supervisor and controller
 //! through the same sequence of SA and CT transitions, screw by screw, as the recorded run.
+//! Both cells run on simulated time; the replayed one is paced to the wall (`--pace
+//! realtime`), as the replay is.
 
 use cell_integration::{bin, workspace, Isolation, Proc};
 use std::path::Path;
@@ -68,10 +70,17 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     let replayed = Isolation::new("rep");
     let b = replayed.dir.path().join("b");
     let reduced = config_without_sensors(replayed.dir.path());
-    let d = format!("{:.1}", duration + 5.0);
+    // An upper bound only: the test stops the cell once the replay is done.
+    let d = format!("{:.1}", duration + 30.0);
     let mut second = Proc::start(
         &bin("cell"),
-        &run_args(&replayed, &reduced, &b, &["--no-tap", "--duration", &d]),
+        // The replay is paced by the wall, so the replayed cell's simulated time is too.
+        &run_args(
+            &replayed,
+            &reduced,
+            &b,
+            &["--no-tap", "--duration", &d, "--pace", "realtime"],
+        ),
     );
     second.wait_for(Duration::from_secs(60), "arming", |l| {
         l.contains("controller armed").then_some(())

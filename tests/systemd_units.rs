@@ -116,9 +116,34 @@ fn the_units_keep_the_safety_contract() {
             );
         }
     }
+    for path in units(root.path()) {
+        let u = std::fs::read_to_string(&path).unwrap();
+        // Every unit runs on real time: none is handed the simulated clock.
+        assert!(!u.contains("--clock"), "{}: names a clock", path.display());
+    }
     assert!(root
         .path()
         .join("usr/lib/tmpfiles.d/robotcell.conf")
         .is_file());
     assert!(root.path().join("etc/robotcell/cell.toml").is_file());
+}
+
+/// Even if someone edits a unit to pass `--clock sim`, the controller refuses to start: systemd
+/// sets INVOCATION_ID for every unit, and no process takes the simulated clock under it.
+#[test]
+fn the_controller_refuses_the_simulated_clock_under_systemd() {
+    let iso = cell_integration::Isolation::new("systemd_sim");
+    let mut args = iso.cell_args(&cell_integration::shipped_config());
+    args.extend(["--clock".to_string(), "sim".to_string()]);
+    let out = Command::new(bin("cell-controller"))
+        .args(&args)
+        .env("INVOCATION_ID", "0123456789abcdef0123456789abcdef")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("refusing the simulated clock under systemd"),
+        "{stderr}"
+    );
 }

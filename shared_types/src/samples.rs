@@ -365,6 +365,9 @@ pub enum HaltReason {
     /// machine pause), so its inputs and its last command are that old. Not a fault of the
     /// robot link, and never seen on simulated time, where nobody can be late.
     Overrun = 11,
+    /// The measured state is further from the last command than a robot that follows it can
+    /// be (its velocity limit times the state budget and its lag): stuck, or not ours.
+    TrackingError = 12,
 }
 
 impl HaltReason {
@@ -384,6 +387,7 @@ impl HaltReason {
             RobotLinkLost,
             AwaitingRearm,
             Overrun,
+            TrackingError,
         ]
         .get(value as usize)
         .copied()
@@ -433,19 +437,29 @@ pub struct ControllerStatus {
 impl_payload!(ControllerStatus);
 
 /// operator/rearm: an operator's request to clear the controller's fault latch (`cell rearm`).
-/// The controller honours it only once all its inputs are healthy.
+/// The controller honours it only while it is fresh, names the latch it clears, every input
+/// is healthy and the arm stands still.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.RearmRequest.v1")]
+#[type_name("robotcell.RearmRequest.v2")]
 pub struct RearmRequest {
     /// Common header; every new sample is a new request.
     pub header: SampleHeader,
     /// Process id of the requester, for the log.
     pub requester_pid: u32,
-    /// Explicit padding, always 0.
-    pub reserved: u32,
+    /// The [`HaltReason`] the operator saw and clears: a request for another latch (an old
+    /// one, a recorded one) is refused.
+    pub clears: u32,
 }
 impl_payload!(RearmRequest);
+
+impl RearmRequest {
+    /// Fills a request from this process to clear `latch`.
+    pub fn fill(&mut self, latch: HaltReason) {
+        self.requester_pid = std::process::id();
+        self.clears = latch as u32;
+    }
+}
 
 /// Contact kinds of [`WorldTruth::contact`].
 pub mod contact {
@@ -609,7 +623,8 @@ mod tests {
         assert_eq!(HoleState::from_wire(4), None);
         assert_eq!(HaltReason::from_wire(10), Some(HaltReason::AwaitingRearm));
         assert_eq!(HaltReason::from_wire(11), Some(HaltReason::Overrun));
-        assert_eq!(HaltReason::from_wire(12), None);
+        assert_eq!(HaltReason::from_wire(12), Some(HaltReason::TrackingError));
+        assert_eq!(HaltReason::from_wire(13), None);
         assert_eq!(TransitionReason::from_wire(8), None);
     }
 }

@@ -300,7 +300,8 @@ impl Validate for ControllerStatus {
 impl Validate for RearmRequest {
     fn validate(&self) -> Result<(), SampleError> {
         self.header.validate()?;
-        check_exact("reserved", self.reserved.into(), 0)
+        let known = HaltReason::from_wire(self.clears).is_some_and(|r| r != HaltReason::None);
+        check_exact("clears (a known halt reason)", u64::from(known), 1)
     }
 }
 

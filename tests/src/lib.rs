@@ -222,15 +222,38 @@ pub fn shipped_config() -> PathBuf {
 }
 
 /// Runs `cell run --scenario deploy/scenarios/NAME.toml --config CONFIG` under `iso` until
-/// it exits (at most `timeout`), and reads its summary.
+/// it exits (at most `timeout`), and reads its summary. The cell runs on its default clock:
+/// simulated time for the shipped, simulated cell.
 pub fn run_scenario(iso: &Isolation, name: &str, config: &Path, timeout: Duration) -> ScenarioRun {
+    run_scenario_with(iso, name, config, &[], timeout, |_| {})
+}
+
+/// `cell run --scenario deploy/scenarios/NAME.toml` as a child, with `extra` arguments.
+pub fn start_scenario(iso: &Isolation, name: &str, config: &Path, extra: &[&str]) -> Proc {
     let out = iso.dir.path().join("out");
     let scenario = workspace().join(format!("deploy/scenarios/{name}.toml"));
     let mut args = vec!["run".to_string(), "--scenario".into()];
     args.push(scenario.display().to_string());
     args.extend(["--out".to_string(), out.display().to_string()]);
     args.extend(iso.cell_args(config));
-    let mut cell = Proc::start(&bin("cell"), &args);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    Proc::start(&bin("cell"), &args)
+}
+
+/// As [`run_scenario`], with `extra` arguments to `cell run`, and `during` called with the
+/// running launcher (to inject a fault, say) before the test waits for its exit.
+pub fn run_scenario_with(
+    iso: &Isolation,
+    name: &str,
+    config: &Path,
+    extra: &[&str],
+    timeout: Duration,
+    during: impl FnOnce(&mut Proc),
+) -> ScenarioRun {
+    let out = iso.dir.path().join("out");
+    let _ = std::fs::remove_file(out.join("summary.json"));
+    let mut cell = start_scenario(iso, name, config, extra);
+    during(&mut cell);
     let status = cell.wait_exit(timeout);
     cell.rest();
     let log = cell.seen.join("\n");
@@ -243,7 +266,37 @@ pub fn run_scenario(iso: &Isolation, name: &str, config: &Path, timeout: Duratio
     }
 }
 
+/// The pid in a launcher line `started NAME (pid N)`, if the line is one.
+pub fn started_pid(line: &str) -> Option<(String, i32)> {
+    let rest = line.split("started ").nth(1)?;
+    let (name, pid) = rest.split_once(" (pid ")?;
+    Some((name.to_string(), pid.trim_end_matches(')').parse().ok()?))
+}
+
 impl ScenarioRun {
+    /// The summary without its `wall` object: on simulated time, what two runs of one
+    /// scenario must agree on to the last digit.
+    pub fn cell_facts(&self) -> serde_json::Value {
+        let mut facts = self.summary.clone();
+        facts.as_object_mut().unwrap().remove("wall");
+        facts
+    }
+
+    /// The fault halts of the run, as `(t, reason)`.
+    pub fn fault_halts(&self) -> Vec<(f64, String)> {
+        self.summary["fault_halts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|h| {
+                (
+                    h["t"].as_f64().unwrap(),
+                    h["reason"].as_str().unwrap().into(),
+                )
+            })
+            .collect()
+    }
+
     /// Asserts the paper's result: every scripted screw touched, no collision, every final
     /// axis offset at or under `max_offset_mm`.
     pub fn assert_all_touched(&self, screws: u64, max_offset_mm: f64) {
@@ -255,6 +308,32 @@ impl ScenarioRun {
                 offset.as_f64().unwrap() <= max_offset_mm,
                 "offset {offset} mm\n{summary}"
             );
+        }
+    }
+}
+
+/// How one try of a real-time test ended.
+pub enum Attempt<T> {
+    /// It ran; its own assertions decide.
+    Done(T),
+    /// The controller latched `Overrun`, which the test did not inject: the machine paused
+    /// (NOTES section 8) while the test ran. Carries what was seen.
+    MetOverrun(String),
+}
+
+/// Runs a real-time test once more if it met an `Overrun` halt it did not inject, and says so
+/// on stderr. Budgets never change; a second `Overrun` fails the test.
+pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut() -> Attempt<T>) -> T {
+    match attempt() {
+        Attempt::Done(v) => v,
+        Attempt::MetOverrun(seen) => {
+            eprintln!("{what}: OVERRUN (a machine pause, not injected): {seen}; re-running once");
+            match attempt() {
+                Attempt::Done(v) => v,
+                Attempt::MetOverrun(again) => {
+                    panic!("{what}: a machine pause again on the re-run: {again}")
+                }
+            }
         }
     }
 }

@@ -27,7 +27,7 @@ fn render(c: &mut Criterion) {
             r.draw(&mut px);
         })
     });
-    let b = bench_render(200);
+    let b = bench_render(200, false);
     println!(
         "bench_render: p50 {:.2} ms, p99 {:.2} ms over {} frames",
         b.frame_ms_p50, b.frame_ms_p99, b.frames

@@ -23,7 +23,10 @@ fn open_source(
                 .context("--source sim needs --scenario")?;
             let scenario: Scenario = cell_runtime::config::load(path)?;
             let setup = RenderSetup::from_scenario(&scenario, &config.calibration.tool_in_flange);
-            Box::new(SimSource::new(setup).with_context(|| format!("{}", path.display()))?)
+            let simulated = args.cell.clock() == ClockKind::Sim;
+            Box::new(
+                SimSource::new(setup, simulated).with_context(|| format!("{}", path.display()))?,
+            )
         }
         Source::Opencv => {
             let input = match (args.device, &args.file) {

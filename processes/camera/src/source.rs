@@ -84,10 +84,11 @@ pub struct SimSource {
 }
 
 impl SimSource {
-    /// Builds the renderer's tables for `setup`.
-    pub fn new(setup: RenderSetup) -> Result<SimSource, ConfigError> {
+    /// Builds the renderer's tables for `setup`; it draws on two threads when the cell
+    /// runs on simulated time (`simulated`), on one otherwise.
+    pub fn new(setup: RenderSetup, simulated: bool) -> Result<SimSource, ConfigError> {
         Ok(SimSource {
-            renderer: SimRenderer::new(setup)?,
+            renderer: SimRenderer::new(setup)?.with_two_threads(simulated),
             capture_ns: 0,
         })
     }

@@ -83,15 +83,16 @@ pub struct RenderBench {
 }
 
 /// Times `frames` renders (prepare + draw) of the reference scene, the camera 0.25 to 0.35 m
-/// from the flank, moving along it, with three screws in view.
-pub fn bench_render(frames: usize) -> RenderBench {
+/// from the flank, moving along it, with three screws in view; on one thread or on two.
+pub fn bench_render(frames: usize, two_threads: bool) -> RenderBench {
     let scenario = reference_scenario();
     let tool = PoseConfig {
         translation: [0.0, 0.0, 0.12],
         rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
     };
     let mut renderer = SimRenderer::new(RenderSetup::from_scenario(&scenario, &tool))
-        .expect("the reference scenario is valid");
+        .expect("the reference scenario is valid")
+        .with_two_threads(two_threads);
     let truth = truth_from_scenario(&scenario, &[0, 2, 4]).expect("holes of the grid");
     let mut pixels: Box<[u8; IMAGE_BYTES]> = vec![0u8; IMAGE_BYTES]
         .into_boxed_slice()

@@ -16,8 +16,8 @@ use crate::otg::JointState;
 use crate::params::ControllerParams;
 use nalgebra::Vector3;
 use shared_types::samples::{
-    command_flags, robot_status, ControllerStatus, HaltReason, Mode, RobotCommand, RobotState,
-    ScrewTable, SupervisorMode,
+    command_flags, robot_status, ControllerStatus, HaltReason, Mode, RearmRequest, RobotCommand,
+    RobotState, ScrewTable, SupervisorMode,
 };
 
 /// A sample with its freshness, as the reader judged it against the stream's budget.
@@ -64,6 +64,8 @@ pub struct CellInputs<'a> {
     pub rejected_samples: u64,
     /// Re-arm requests received so far (cumulative).
     pub rearm_requests: u64,
+    /// The newest re-arm request, judged against its age budget.
+    pub rearm: Input<&'a RearmRequest>,
     /// SIGTERM or SIGINT arrived.
     pub terminate: bool,
     /// Real time: this tick woke later than the robot/state budget after the previous one.
@@ -85,6 +87,22 @@ pub enum TickOutcome {
 /// Ticks of command-to-measurement lag of a tracking position-controlled robot.
 const LAG_TICKS: f64 = 3.0;
 
+/// Joint speed, as a fraction of its limit, under which a joint counts as standing still.
+const STILL_FRACTION: f64 = 1e-4;
+
+/// Why a re-arm request was refused (each is counted in [`CellController::refused_rearms`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RearmRefusal {
+    /// An input was unhealthy in the tick it arrived.
+    InputUnhealthy,
+    /// The arm had not come to rest yet.
+    Moving,
+    /// The request was older than its budget (a replayed or delayed one).
+    Old,
+    /// It names another halt reason than the one latched.
+    OtherLatch,
+}
+
 /// Tolerance on limit checks of the OTG's own output (rounding, not slack).
 const LIMIT_TOLERANCE: f64 = 1e-9;
 
@@ -101,8 +119,11 @@ pub struct CellController {
     target_hole: i32,
     /// A step has produced a command (before that, only the measured state exists).
     commanded: bool,
-    /// Re-arm requests refused because an input was unhealthy.
+    /// Re-arm requests refused: an input unhealthy, the arm still moving, the request old or
+    /// naming another latch.
     pub refused_rearms: u64,
+    /// Why the last re-arm was refused.
+    pub last_refusal: Option<RearmRefusal>,
 }
 
 impl CellController {
@@ -120,6 +141,7 @@ impl CellController {
             target_hole: -1,
             commanded: false,
             refused_rearms: 0,
+            last_refusal: None,
         }
     }
 
@@ -190,6 +212,9 @@ impl CellController {
         if state.status & robot_status::LINK_LOST != 0 && state.last_command_sequence != u64::MAX {
             return Some(HaltReason::RobotLinkLost);
         }
+        if self.commanded && !self.tracking(state) {
+            return Some(HaltReason::TrackingError);
+        }
         let Some(mode) = input.mode.fresh() else {
             return Some(HaltReason::SupervisorSilent);
         };
@@ -238,16 +263,33 @@ impl CellController {
         }
     }
 
-    /// Clears the latch on a new re-arm request if this tick showed no fault.
+    /// Whether the measured state is where a robot that follows our commands can be: behind
+    /// the last command by at most its velocity limit times the state budget plus its lag.
+    fn tracking(&self, state: &RobotState) -> bool {
+        let p = self.controller.params();
+        let behind = p.state_budget + LAG_TICKS * p.period;
+        let last = &self.out.command;
+        (0..7).all(|i| (last.q[i] - state.q[i]).abs() <= p.robot.limits.v_max[i] * behind)
+    }
+
+    /// Clears the latch on a new re-arm request that is fresh and names this latch, if this
+    /// tick showed no fault and the arm stands still; otherwise counts the refusal and why.
     fn consider_rearm(&mut self, input: &CellInputs, healthy: bool, measured: &JointState) {
         if input.rearm_requests <= self.rearms_seen {
             return;
         }
         self.rearms_seen = input.rearm_requests;
-        if self.latch.is_none() || self.latch == Some(HaltReason::Terminated) {
+        let Some(latch) = self.latch.filter(|&l| l != HaltReason::Terminated) else {
             return;
-        }
-        if healthy {
+        };
+        let refusal = match input.rearm {
+            Input::Fresh(r) if r.clears != latch as u32 => Some(RearmRefusal::OtherLatch),
+            Input::Fresh(_) if !healthy => Some(RearmRefusal::InputUnhealthy),
+            Input::Fresh(_) if !self.at_standstill(measured) => Some(RearmRefusal::Moving),
+            Input::Fresh(_) => None,
+            Input::Stale(_) | Input::Missing => Some(RearmRefusal::Old),
+        };
+        if refusal.is_none() {
             self.latch = None;
             self.controller.resync(&JointState {
                 q_dot: Default::default(),
@@ -256,7 +298,15 @@ impl CellController {
             });
         } else {
             self.refused_rearms += 1;
+            self.last_refusal = refusal;
         }
+    }
+
+    /// The stop has ended (nothing commanded moves) and the measured joints are still.
+    fn at_standstill(&self, measured: &JointState) -> bool {
+        let v_max = &self.controller.params().robot.limits.v_max;
+        let still = |v: f64, i: usize| v.abs() <= STILL_FRACTION * v_max[i];
+        (0..7).all(|i| still(self.out.command.q_dot[i], i) && still(measured.q_dot[i], i))
     }
 
     /// The task of the supervisor's mode, or the halt when latched or without a target.
@@ -383,6 +433,7 @@ mod tests {
         screws: ScrewTable,
         rejected: u64,
         rearms: u64,
+        rearm: RearmRequest,
     }
 
     fn world() -> World {
@@ -400,6 +451,11 @@ mod tests {
             screws: ScrewTable::zeroed(),
             rejected: 0,
             rearms: 0,
+            rearm: {
+                let mut r = RearmRequest::zeroed();
+                r.fill(HaltReason::AwaitingRearm);
+                r
+            },
         }
     }
 
@@ -411,6 +467,7 @@ mod tests {
             skeleton_fresh: true,
             rejected_samples: w.rejected,
             rearm_requests: w.rearms,
+            rearm: Input::Fresh(&w.rearm),
             terminate: false,
             overrun: false,
         }
@@ -563,7 +620,7 @@ mod tests {
     /// halt's first command.
     fn halt_behind(
         stale_ticks: usize,
-        make_fault: impl Fn(CellInputs<'_>) -> CellInputs<'_>,
+        make_fault: for<'a> fn(CellInputs<'a>) -> CellInputs<'a>,
     ) -> (RobotCommand, RobotCommand, ControllerStatus) {
         let (mut c, mut w) = armed();
         let mut history = Vec::new();
@@ -585,13 +642,15 @@ mod tests {
     fn a_stop_from_a_stale_state_starts_at_the_last_command_not_the_old_measurement() {
         let limits = ControllerParams::default().robot.limits;
         let period = ControllerParams::default().period;
-        let stale = |i: CellInputs<'_>| CellInputs {
-            state: match i.state {
-                Input::Fresh(s) => Input::Stale(s),
-                other => other,
-            },
-            ..i
-        };
+        fn stale(i: CellInputs<'_>) -> CellInputs<'_> {
+            CellInputs {
+                state: match i.state {
+                    Input::Fresh(s) => Input::Stale(s),
+                    other => other,
+                },
+                ..i
+            }
+        }
         let (last, first, st) = halt_behind(40, stale);
         assert_eq!(st.halt_reason, HaltReason::RobotStateStale as u32);
         let moved: f64 = (0..7).map(|i| (last.q_dot[i]).abs()).sum();
@@ -610,14 +669,16 @@ mod tests {
         let limits = ControllerParams::default().robot.limits;
         let period = ControllerParams::default().period;
         // The controller itself woke 40 ms late: every input looks old, the state too.
-        let late = |i: CellInputs<'_>| CellInputs {
-            overrun: true,
-            state: match i.state {
-                Input::Fresh(s) => Input::Stale(s),
-                other => other,
-            },
-            ..i
-        };
+        fn late(i: CellInputs<'_>) -> CellInputs<'_> {
+            CellInputs {
+                overrun: true,
+                state: match i.state {
+                    Input::Fresh(s) => Input::Stale(s),
+                    other => other,
+                },
+                ..i
+            }
+        }
         let (last, first, st) = halt_behind(40, late);
         assert_eq!(
             st.halt_reason,
@@ -631,6 +692,75 @@ mod tests {
                 "joint {i}: {step}"
             );
         }
+    }
+
+    #[test]
+    fn a_measurement_far_from_the_commands_latches_a_tracking_error() {
+        let (mut c, mut w) = armed();
+        for _ in 0..100 {
+            let (cmd, _) = tick(&mut c, &inputs(&w));
+            follow(&mut w, &cmd);
+        }
+        // A robot that lags by a few ticks is tracking; one 0.2 rad off is not (the bound
+        // is v_max times the 40 ms budget plus the lag: 0.083 rad on joint 0).
+        w.state.q[0] += 0.01;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_latched, 0, "a small lag is no fault");
+        w.state.q[0] += 0.19;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_reason, HaltReason::TrackingError as u32);
+    }
+
+    #[test]
+    fn a_rearm_is_honoured_only_fresh_naming_the_latch_and_at_standstill() {
+        let (mut c, mut w) = armed();
+        for _ in 0..300 {
+            let (cmd, _) = tick(&mut c, &inputs(&w));
+            follow(&mut w, &cmd);
+        }
+        let lost_kinect = CellInputs {
+            skeleton_fresh: false,
+            ..inputs(&w)
+        };
+        let (cmd, st) = tick(&mut c, &lost_kinect);
+        assert_eq!(st.halt_reason, HaltReason::KinectStale as u32);
+        follow(&mut w, &cmd);
+        // Braking, inputs healthy again, the right latch named: refused, the arm still moves.
+        w.rearm.fill(HaltReason::KinectStale);
+        w.rearms += 1;
+        let (cmd, st) = tick(&mut c, &inputs(&w));
+        follow(&mut w, &cmd);
+        assert_eq!(st.halt_latched, 1);
+        assert_eq!(c.last_refusal, Some(RearmRefusal::Moving));
+        for _ in 0..3000 {
+            let (cmd, _) = tick(&mut c, &inputs(&w));
+            follow(&mut w, &cmd);
+        }
+        // At rest now. A request that names another latch (an old or a recorded one): refused.
+        w.rearm.fill(HaltReason::AwaitingRearm);
+        w.rearms += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(
+            (st.halt_latched, c.last_refusal),
+            (1, Some(RearmRefusal::OtherLatch))
+        );
+        // One past its age budget: refused.
+        w.rearm.fill(HaltReason::KinectStale);
+        w.rearms += 1;
+        let old = CellInputs {
+            rearm: Input::Stale(&w.rearm),
+            ..inputs(&w)
+        };
+        let (_, st) = tick(&mut c, &old);
+        assert_eq!(
+            (st.halt_latched, c.last_refusal),
+            (1, Some(RearmRefusal::Old))
+        );
+        assert_eq!(c.refused_rearms, 3);
+        // Fresh, naming the latch, at rest, inputs healthy: honoured.
+        w.rearms += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_latched, 0);
     }
 
     #[test]

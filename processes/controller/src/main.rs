@@ -61,7 +61,10 @@ fn open_inputs(node: &CellNode, config: &CellConfig) -> Result<InputPorts> {
             &streams::KINECT_SKELETON,
             budget(streams::KINECT_SKELETON.spec),
         )?,
-        rearm: node.latest(&streams::OPERATOR_REARM, None)?,
+        rearm: node.latest(
+            &streams::OPERATOR_REARM,
+            budget(streams::OPERATOR_REARM.spec),
+        )?,
     })
 }
 

@@ -31,6 +31,9 @@ pub struct ControllerParams {
     pub tightening: TighteningParams,
     /// Task-error norm under which HA and SA report convergence.
     pub converged: f64,
+    /// The robot/state staleness budget [s]: how old a measurement may be, and so how far
+    /// behind the commands a robot that follows them may appear.
+    pub state_budget: f64,
 }
 
 impl Default for ControllerParams {
@@ -46,6 +49,7 @@ impl Default for ControllerParams {
             screw: ScrewApproachParams::default(),
             tightening: TighteningParams::default(),
             converged: 1e-3,
+            state_budget: 0.04,
         }
     }
 }
@@ -96,6 +100,9 @@ impl ControllerParams {
                 reached: t.reached_error,
             },
             converged: c.converged_error,
+            state_budget: config
+                .staleness_budget_ns(shared_types::streams::ROBOT_STATE.spec)
+                .map_or(defaults.state_budget, |ns| ns as f64 / 1e9),
         }
     }
 }

@@ -106,11 +106,23 @@ impl LoopStats {
     }
 }
 
-fn input<T: Payload>(reader: &mut Latest<T>, now_ns: u64) -> Input<&T> {
-    match reader.poll(now_ns) {
+/// A sample with its freshness. Fresh means both its transport (publish time) and its data
+/// (source time) are within the budget: a publisher that keeps republishing its last sample,
+/// or a stuck sensor behind a live driver, goes stale like a dead one.
+fn input<T: Payload>(reader: &Latest<T>, freshness: Freshness, now_ns: u64) -> Input<&T> {
+    let Some(sample) = reader.sample() else {
+        return Input::Missing;
+    };
+    match freshness {
         Freshness::NoData => Input::Missing,
-        Freshness::Fresh { .. } => reader.sample().map_or(Input::Missing, Input::Fresh),
-        Freshness::Stale { .. } => reader.sample().map_or(Input::Missing, Input::Stale),
+        Freshness::Fresh { .. } => {
+            let source_age = now_ns.saturating_sub(sample.header().source_time_ns);
+            match reader.budget_ns() {
+                Some(budget) if source_age > budget => Input::Stale(sample),
+                _ => Input::Fresh(sample),
+            }
+        }
+        Freshness::Stale { .. } => Input::Stale(sample),
     }
 }
 
@@ -146,16 +158,22 @@ pub fn run_tick(
         overrun,
     } = tick;
     let skeleton_fresh = ports.skeleton.poll(now_ns).is_fresh();
-    ports.rearm.poll(now_ns);
+    let rearm = ports.rearm.poll(now_ns);
+    let state = ports.state.poll(now_ns);
+    let mode = ports.mode.poll(now_ns);
+    let screws = ports.screws.poll(now_ns);
+    // Counted after this tick's reads: a sample that trips a fault latches in the tick it
+    // arrived in, so it never drives a task unopposed.
     let rejected_samples = rejected(&ports.state) + rejected(&ports.mode) + rejected(&ports.screws);
     let rearm_requests = ports.rearm.counters().received;
     let inputs = CellInputs {
-        state: input(&mut ports.state, now_ns),
-        mode: input(&mut ports.mode, now_ns),
-        screws: input(&mut ports.screws, now_ns),
+        state: input(&ports.state, state, now_ns),
+        mode: input(&ports.mode, mode, now_ns),
+        screws: input(&ports.screws, screws, now_ns),
         skeleton_fresh,
         rejected_samples,
         rearm_requests,
+        rearm: input(&ports.rearm, rearm, now_ns),
         terminate,
         overrun,
     };

@@ -86,7 +86,9 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
     };
     publish_inputs(q, 0);
     rearm_out
-        .publish(monotonic_ns(), |r| *r = bytemuck::Zeroable::zeroed())
+        .publish(monotonic_ns(), |r| {
+            r.fill(shared_types::samples::HaltReason::AwaitingRearm)
+        })
         .unwrap();
 
     reset_violation_count();
@@ -122,4 +124,41 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
     assert_eq!(violation_count(), 0, "allocations inside the RT tick");
     assert_eq!(received, 10_000, "every tick published a command");
     assert_eq!(cell.latch(), None, "the loop ran armed");
+}
+
+/// On simulated time the loop waits on the clock's barrier instead of a timer: 1000 of those
+/// waits (report, spin, futex, release) make no allocation either.
+#[test]
+fn waiting_on_the_simulated_clock_does_not_allocate() {
+    use cell_runtime::sim_clock::{Rank, SimClock, SimWake};
+    let dir = tempfile::tempdir().unwrap();
+    let ipc = IpcSettings::new(
+        dir.path().to_str().unwrap(),
+        &format!("nasim{}_", std::process::id()),
+    )
+    .unwrap();
+    let _shm = ShmCleanup(ipc.clone());
+    let clock = SimClock::create(&ipc, 1, false).unwrap();
+    let mut me = clock.join("controller", Rank::Controller, &[]).unwrap();
+    let owner = std::thread::spawn(move || {
+        let mut owner = clock.own(10_000_000_000);
+        assert_eq!(owner.wait_for_start(10_000_000_000), 0);
+        let mut departures = Vec::new();
+        for _ in 0..=1000 {
+            owner.run_instant(&mut departures);
+            owner.advance_to(clock.now_ns() + 1_000_000);
+        }
+        departures.len()
+    });
+    reset_violation_count();
+    let mut next = clock.now_ns() + 1_000_000;
+    for _ in 0..1000 {
+        let wake = assert_no_alloc(|| me.wait_until(next, false));
+        assert_eq!(wake, SimWake::Released(next));
+        next += 1_000_000;
+    }
+    assert_eq!(violation_count(), 0, "allocations in the clock wait");
+    drop(me);
+    assert_eq!(owner.join().unwrap(), 0);
+    SimClock::remove(&ipc);
 }

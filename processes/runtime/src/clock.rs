@@ -49,6 +49,30 @@ pub fn observe_sim(ipc: &IpcSettings) -> Result<SimClock, SimClockError> {
     Ok(clock)
 }
 
+/// For a tool that publishes into a running cell now and then (`cell rearm`): the clock asked
+/// for, or when none was, the cell's simulated clock if one runs under `ipc` (its owner is
+/// alive), else real time. Puts the process on the clock it returns.
+pub fn follow_cell(
+    asked: Option<ClockKind>,
+    ipc: &IpcSettings,
+) -> Result<ClockKind, SimClockError> {
+    let running = || {
+        std::fs::metadata(crate::sim_clock::segment_path(ipc)).is_ok()
+            && SimClock::open_or_create(ipc).is_ok_and(|c| {
+                c.owner_pid() != 0 && crate::liveness::process_alive(c.owner_pid() as i32)
+            })
+    };
+    let kind = match asked {
+        Some(kind) => kind,
+        None if running() => ClockKind::Sim,
+        None => ClockKind::Realtime,
+    };
+    if kind == ClockKind::Sim {
+        observe_sim(ipc)?;
+    }
+    Ok(kind)
+}
+
 /// Why a wait on the clock ended without reaching its deadline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum ClockStop {

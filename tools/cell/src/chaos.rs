@@ -577,12 +577,13 @@ fn rearm(session: &mut Session, probe: &mut Probe, timeout_s: f64) -> Result<boo
         {
             return Ok(true);
         }
-        if now >= next {
+        let latched = session
+            .observer
+            .last_status
+            .and_then(|s| HaltReason::from_wire(s.halt_reason));
+        if let Some(latch) = latched.filter(|_| now >= next) {
             next = now + 300_000_000;
-            request.publish(now, |r| {
-                r.requester_pid = std::process::id();
-                r.reserved = 0;
-            })?;
+            request.publish(now, |r| r.fill(latch))?;
         }
         std::thread::sleep(Duration::from_millis(10));
     }

@@ -3,6 +3,7 @@
 
 mod bench_control;
 mod bench_ipc;
+mod bench_run;
 mod calibrate;
 mod chaos;
 mod chaos_plot;
@@ -82,6 +83,8 @@ enum BenchCommand {
     Vision(vision::BenchVisionArgs),
     /// The controller-like loop's wake-up p99 with the tap on and off.
     Tap(cell_recorder::BenchTapArgs),
+    /// A whole scenario on simulated time: simulated and wall seconds, recorder off and on.
+    Run(bench_run::BenchRunArgs),
 }
 
 fn main() {
@@ -105,6 +108,7 @@ fn main() {
         Command::Render(args) => render::run(args),
         Command::Bench(BenchCommand::Tap(args)) => cell_recorder::bench::run(args),
         Command::Bench(BenchCommand::Vision(args)) => vision::bench(args),
+        Command::Bench(BenchCommand::Run(args)) => bench_run::run(args),
         Command::Eval(EvalCommand::Vision(args)) => vision::eval(args),
         Command::Eval(EvalCommand::Recording(args)) => vision::eval_recording(args),
         Command::Tap(args) => cell_recorder::tap::run(args),

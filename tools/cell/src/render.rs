@@ -70,16 +70,21 @@ pub fn run(args: RenderArgs) -> Result<i32> {
 /// Times the renderer.
 pub fn bench(args: BenchRenderArgs) -> Result<i32> {
     anyhow::ensure!(args.frames >= 10, "--frames must be at least 10");
-    let r = cell_camera::tools::bench_render(args.frames);
+    // One thread (real time) is the baseline; two threads is what simulated time uses.
+    let one = cell_camera::tools::bench_render(args.frames, false);
+    let two = cell_camera::tools::bench_render(args.frames, true);
+    let ratio = one.frame_ms_p50 / two.frame_ms_p50;
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"frames": r.frames, "frame_ms_p50": r.frame_ms_p50, "frame_ms_p99": r.frame_ms_p99})
+            serde_json::json!({"frames": one.frames, "frame_ms_p50": one.frame_ms_p50, "frame_ms_p99": one.frame_ms_p99,
+                "two_threads": {"frame_ms_p50": two.frame_ms_p50, "frame_ms_p99": two.frame_ms_p99},
+                "two_thread_speedup_p50": ratio})
         );
     } else {
         println!(
-            "render: p50 {:.2} ms, p99 {:.2} ms over {} frames (goal <= 10 ms)",
-            r.frame_ms_p50, r.frame_ms_p99, r.frames
+            "render: one thread p50 {:.2} ms, p99 {:.2} ms; two threads p50 {:.2} ms, p99 {:.2} ms (x{ratio:.2}) over {} frames (goal <= 10 ms)",
+            one.frame_ms_p50, one.frame_ms_p99, two.frame_ms_p50, two.frame_ms_p99, one.frames
         );
     }
     Ok(0)

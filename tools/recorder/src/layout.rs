@@ -292,12 +292,12 @@ pub const CONTROLLER_STATUS: Layout = Layout {
 
 /// `RearmRequest`.
 pub const REARM_REQUEST: Layout = Layout {
-    type_name: "robotcell.RearmRequest.v1",
+    type_name: "robotcell.RearmRequest.v2",
     size: 32,
     fields: &[
         HEADER,
         field("requester_pid", 24, U32, &[]),
-        field("reserved", 28, U32, &[]),
+        field("clears", 28, U32, &[]),
     ],
 };
 
@@ -455,11 +455,7 @@ mod tests {
                 wakeup_ns_max
             ]
         );
-        check_layout!(
-            REARM_REQUEST,
-            RearmRequest,
-            [header, requester_pid, reserved]
-        );
+        check_layout!(REARM_REQUEST, RearmRequest, [header, requester_pid, clears]);
         check_layout!(TRUTH_HOLE, TruthHole, [position, state, id]);
         check_layout!(
             WORLD_TRUTH,

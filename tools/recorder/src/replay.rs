@@ -7,7 +7,7 @@
 
 use crate::read::{for_each_raw, require_streams, RawSample, RecordingReadError};
 use crate::tap::{select_streams, TapError};
-use cell_runtime::clock::monotonic_ns;
+use cell_runtime::clock::now_ns;
 use cell_runtime::node::{CellNode, IpcSettings, NodeCreateError};
 use cell_runtime::ports::{PortOpenError, PublishError, Publisher};
 use shared_types::samples::Payload;
@@ -37,10 +37,19 @@ pub struct ReplayArgs {
     /// Playback speed: 1 keeps the recorded spacing, 2 halves it.
     #[arg(long, default_value_t = 1.0, value_name = "X")]
     pub speed: f64,
+    /// Replay robot/state, robot/command or supervisor/mode even into a cell whose controller
+    /// is armed (they move the arm).
+    #[arg(long)]
+    pub into_armed_cell: bool,
     #[allow(missing_docs)]
     #[command(flatten)]
     pub cell: cell_runtime::cli::CellArgs,
 }
+
+/// Streams a recording may never publish: a re-arm is an operator's act, not data.
+pub const NEVER_REPLAYED: [&str; 1] = ["operator/rearm"];
+/// Streams that move the arm: replayed into an armed cell only when asked for explicitly.
+pub const MOVE_THE_ARM: [&str; 3] = ["robot/state", "robot/command", "supervisor/mode"];
 
 /// Why a replay failed.
 #[derive(Debug, thiserror::Error)]
@@ -57,6 +66,17 @@ pub enum ReplayError {
     /// The node could not be created.
     #[error(transparent)]
     Node(#[from] NodeCreateError),
+    /// A stream that must not be replayed, or not into this cell.
+    #[error("refusing to replay {stream}: {why}")]
+    Refused {
+        /// The stream.
+        stream: &'static str,
+        /// Why.
+        why: &'static str,
+    },
+    /// The simulated cell replayed into stopped (its world_sim, which owns its time, exited).
+    #[error("the simulated cell stopped: its world_sim, which owns its time, is gone")]
+    CellGone,
     /// A publisher could not be opened.
     #[error(transparent)]
     Port(#[from] PortOpenError),
@@ -193,20 +213,31 @@ impl Player<'_> {
         };
         let timeline = *self
             .timeline
-            .get_or_insert_with(|| Timeline::new(p.log_time, monotonic_ns(), self.speed));
+            .get_or_insert_with(|| Timeline::new(p.log_time, now_ns(), self.speed));
         let due = timeline.due(p.log_time);
         loop {
             if (self.stop)() {
                 return Err(ReplayError::Stopped);
             }
-            let now = monotonic_ns();
+            let now = now_ns();
             if now >= due {
                 break;
             }
-            cell_runtime::rt::sleep_until(due.min(now + 100_000_000));
+            match cell_runtime::clock::simulated() {
+                // A simulated cell's time moves by itself; look at it again shortly, and stop
+                // when the cell, and so its time, is gone.
+                Some(clock) => {
+                    let owner = clock.owner_pid() as i32;
+                    if owner != 0 && !cell_runtime::liveness::process_alive(owner) {
+                        return Err(ReplayError::CellGone);
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                }
+                None => cell_runtime::rt::sleep_until(due.min(now + 100_000_000)),
+            }
         }
         let (spec, publisher) = &mut self.publishers[p.stream];
-        let source = monotonic_ns().saturating_sub(p.age_ns);
+        let source = now_ns().saturating_sub(p.age_ns);
         publisher
             .publish(&p.data, source)
             .map_err(|source| ReplayError::Publish {
@@ -231,6 +262,16 @@ pub fn replay(
         return Err(ReplayError::Speed(speed));
     }
     let selected = select_streams(Some(names))?;
+    if let Some(stream) = selected
+        .iter()
+        .copied()
+        .find(|s| NEVER_REPLAYED.contains(s))
+    {
+        return Err(ReplayError::Refused {
+            stream,
+            why: "a re-arm is an operator's act; a recording can never re-arm a cell",
+        });
+    }
     let wanted = |name: &str| selected.contains(&name);
     // Check the whole file before anything is published.
     let summary = for_each_raw::<ReplayError>(mcap, &wanted, |_| Ok(()))?;
@@ -257,9 +298,37 @@ pub fn replay(
     Ok(player.published)
 }
 
+/// Whether the cell under `ipc` has a controller that reports itself armed (within 1 s).
+fn controller_armed(ipc: &IpcSettings) -> anyhow::Result<bool> {
+    let node = CellNode::create(&format!("replay-check-{}", std::process::id()), ipc)?;
+    let mut status = node.latest(&streams::CONTROLLER_STATUS, None)?;
+    let give_up = cell_runtime::clock::monotonic_ns() + 1_000_000_000;
+    while cell_runtime::clock::monotonic_ns() < give_up {
+        status.poll(now_ns());
+        if let Some(s) = status.sample() {
+            return Ok(s.halt_latched == 0);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    Ok(false)
+}
+
 /// `cell replay`.
 pub fn run(args: ReplayArgs) -> anyhow::Result<i32> {
     let (_, ipc) = args.cell.load()?;
+    // Into a simulated cell (best run with `cell run --pace realtime`), on its clock.
+    cell_runtime::clock::follow_cell(args.cell.clock, &ipc)?;
+    let moving = args
+        .streams
+        .iter()
+        .find(|s| MOVE_THE_ARM.contains(&s.as_str()));
+    if let (Some(stream), false) = (moving, args.into_armed_cell) {
+        if controller_armed(&ipc)? {
+            anyhow::bail!(
+                "refusing to replay {stream} into a cell whose controller is armed (it moves the arm); halt the cell first, or pass --into-armed-cell"
+            );
+        }
+    }
     let shutdown = cell_runtime::signals::Shutdown::install()?;
     let result = replay(&ipc, &args.mcap, &args.streams, args.speed, &|| {
         shutdown.requested().is_some()

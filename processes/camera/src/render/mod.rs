@@ -173,6 +173,7 @@ pub struct SimRenderer {
     footprint_scale: f32,
     /// Scratch rows of the two drawing threads.
     rows: [Vec<f32>; 2],
+    two_threads: bool,
     light_col: Vec<f32>,
     frame: Frame,
 }
@@ -198,6 +199,7 @@ impl SimRenderer {
             flicker_phase,
             footprint_scale: (1.0 / (setup.camera.fx * setup.camera.fy).sqrt()) as f32,
             rows: [vec![0.0; IMAGE_WIDTH], vec![0.0; IMAGE_WIDTH]],
+            two_threads: false,
             light_col: vec![0.0; IMAGE_WIDTH],
             frame: Frame::default(),
             robot,
@@ -398,17 +400,28 @@ impl SimRenderer {
         for o in offsets.iter_mut() {
             *o = rng.random_range(0..tables::NOISE_LEN);
         }
-        // Two bands of rows on two threads: on simulated time the whole cell waits for this
-        // frame, and the other core is free.
         let mut rows = std::mem::take(&mut self.rows);
         let [upper_row, lower_row] = &mut rows;
-        let (upper, lower) = pixels.split_at_mut(IMAGE_BYTES / 2);
         let this = &*self;
-        std::thread::scope(|scope| {
-            scope.spawn(|| this.draw_band(&f, 0, upper, upper_row, &offsets));
-            this.draw_band(&f, IMAGE_HEIGHT / 2, lower, lower_row, &offsets);
-        });
+        if self.two_threads {
+            // Two bands of rows on two threads: on simulated time the whole cell waits for
+            // this frame, and the other core is free.
+            let (upper, lower) = pixels.split_at_mut(IMAGE_BYTES / 2);
+            std::thread::scope(|scope| {
+                scope.spawn(|| this.draw_band(&f, 0, upper, upper_row, &offsets));
+                this.draw_band(&f, IMAGE_HEIGHT / 2, lower, lower_row, &offsets);
+            });
+        } else {
+            this.draw_band(&f, 0, pixels, upper_row, &offsets);
+        }
         self.rows = rows;
+    }
+
+    /// Draws on two threads (simulated time, where the cell waits for the frame) or on one
+    /// (real time, where the other core belongs to the 1 kHz loops).
+    pub fn with_two_threads(mut self, two: bool) -> SimRenderer {
+        self.two_threads = two;
+        self
     }
 
     /// Draws the rows from `first` on into `out` (whole rows), with `row` as scratch.
@@ -489,7 +502,7 @@ impl SimRenderer {
     /// Step 2: a dark hole, anti-aliased over the pixel's footprint on the plane.
     fn hole_row(&self, row: &mut [f32], f: &Frame, d0: [f32; 3], h: &HoleFeature, s: Span) {
         let r = (self.setup.flank.hole_diameter_m / 2.0) as f32;
-        for u in s.u0..s.u1 {
+        for (u, p) in row.iter_mut().enumerate().take(s.u1).skip(s.u0) {
             let d = add(d0, scale(f.du, u as f32));
             let t = f.to_flank / d[1];
             if t.is_nan() || t <= 0.0 {
@@ -499,7 +512,6 @@ impl SimRenderer {
             let footprint = t * self.footprint_scale / d[1].abs().sqrt();
             let cover = coverage((dx * dx + dz * dz).sqrt() - r, footprint);
             if cover > 0.0 {
-                let p = &mut row[u];
                 *p += (HOLE_GREY - *p) * cover;
             }
         }
@@ -508,7 +520,7 @@ impl SimRenderer {
     /// Step 3: the screw's shaft, then its tip disc, brighter at the centre.
     fn screw_row(&self, row: &mut [f32], f: &Frame, d0: [f32; 3], h: &HoleFeature, s: Span) {
         let r = (self.setup.flank.screw_diameter_m / 2.0) as f32;
-        for u in s.u0..s.u1 {
+        for (u, p) in row.iter_mut().enumerate().take(s.u1).skip(s.u0) {
             let d = add(d0, scale(f.du, u as f32));
             let (t_flank, t_tip) = (f.to_flank / d[1], f.to_tips / d[1]);
             if t_tip.is_nan() || t_tip <= 0.0 {
@@ -521,7 +533,6 @@ impl SimRenderer {
                 f.centre[2] + t_tip * d[2] - h.z,
             ];
             let w = [(t_flank - t_tip) * d[0], (t_flank - t_tip) * d[2]];
-            let p = &mut row[u];
             let (ww, aw, aa) = (
                 w[0] * w[0] + w[1] * w[1],
                 a[0] * w[0] + a[1] * w[1],
@@ -567,7 +578,7 @@ impl SimRenderer {
             },
             None => (s.u0, s.u1),
         };
-        for u in u0..u1 {
+        for (u, p) in row.iter_mut().enumerate().take(u1).skip(u0) {
             let d_c = [(u as f32 - cx) / fx, yn, 1.0];
             let Some(hit) = f.tool.hit(d_c) else { continue };
             let d_b = add(add(f.d00, scale(f.dv, v as f32)), scale(f.du, u as f32));
@@ -575,7 +586,7 @@ impl SimRenderer {
             if t_flank > 0.0 && t_flank < hit.depth {
                 continue;
             }
-            row[u] = TOOL_GREY.0 + TOOL_GREY.1 * hit.facing;
+            *p = TOOL_GREY.0 + TOOL_GREY.1 * hit.facing;
         }
     }
 

@@ -293,10 +293,7 @@ impl Session {
                     && now >= self.last_arm_ns + ARM_RETRY_NS =>
             {
                 self.last_arm_ns = now;
-                publisher.publish(now, |r| {
-                    r.requester_pid = std::process::id();
-                    r.reserved = 0;
-                })?;
+                publisher.publish(now, |r| r.fill(HaltReason::AwaitingRearm))?;
             }
             _ => {}
         }
@@ -313,11 +310,13 @@ impl Session {
         self.participants_at_stop = self.participants();
         self.say(&format!("stopping the cell: {reason}"));
         let clock = &mut self.clock;
-        let mut pump = || match clock.is_sim() {
-            true => {
+        // On simulated time one step of the cell's time per step of the wall: a stop takes
+        // as long in the recording as it takes, not the seconds the cell could race through.
+        let mut pump = || {
+            if clock.is_sim() {
                 let _ = clock.sleep_until(clock.now_ns() + STOP_STEP_NS, false);
             }
-            false => std::thread::sleep(Duration::from_millis(5)),
+            std::thread::sleep(Duration::from_nanos(STOP_STEP_NS));
         };
         self.launcher.stop_all(&mut pump);
         self.clock.leave();
