@@ -70,7 +70,9 @@ fn drive(rig: &Rig, seconds: f64, mut each: impl FnMut() -> bool) {
         }
         if k % 50 == 10 {
             rearm
-                .publish(now, |r| *r = bytemuck::Zeroable::zeroed())
+                .publish(now, |r| {
+                    r.fill(shared_types::samples::HaltReason::AwaitingRearm)
+                })
                 .unwrap();
         }
         if !each() {

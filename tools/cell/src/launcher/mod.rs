@@ -33,7 +33,7 @@ use std::time::Duration;
 /// Arguments of `cell run`.
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Examples:\n  cell run                       # the paper's experiment, three_screws.toml\n  cell run --scenario deploy/scenarios/dim_light.toml --out out/dim\n  cell run --config calibrated.toml --scenario deploy/scenarios/calibration_error.toml"
+    after_help = "Examples:\n  cell run                       # the paper's experiment, three_screws.toml, on simulated time\n  cell run --scenario deploy/scenarios/dim_light.toml --out out/dim\n  cell run --config calibrated.toml --scenario deploy/scenarios/calibration_error.toml\n  cell run --pace realtime       # simulated time paced to the wall, to watch it live\n  cell run --clock realtime      # the simulated cell on CLOCK_MONOTONIC, as a deployment runs"
 )]
 pub struct RunArgs {
     #[command(flatten)]
