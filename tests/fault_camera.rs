@@ -60,9 +60,15 @@ fn camera_kill(name: &str) -> Attempt<()> {
     let mut status = node.every(&streams::CONTROLLER_STATUS).unwrap();
     let mut screws = node.every(&streams::VISION_SCREWS).unwrap();
     let mut state = node.latest(&streams::ROBOT_STATE, None).unwrap();
-    cell.wait_for(Duration::from_secs(300), "SA", |l| {
-        l.contains("-> SA").then_some(())
+    let before_sa = cell.wait_for(Duration::from_secs(300), "SA", |l| {
+        if l.contains("FAULT HALT: Overrun") {
+            return Some(Err(l.to_string()));
+        }
+        l.contains("-> SA").then_some(Ok(()))
     });
+    if let Err(line) = before_sa {
+        return Attempt::MetOverrun(line);
+    }
     std::thread::sleep(Duration::from_millis(300));
     // SAFETY: the camera is a child of our child, started for this test.
     unsafe { libc::kill(camera, libc::SIGKILL) };
@@ -155,6 +161,10 @@ fn camera_kill(name: &str) -> Attempt<()> {
         let Some(line) = cell.next_line(Duration::from_millis(100)) else {
             continue;
         };
+        if line.contains("FAULT HALT: Overrun") {
+            // A machine pause: the rest of the run is not the one this test is about.
+            return Attempt::MetOverrun(line);
+        }
         if line.contains("FAULT HALT") {
             assert!(!line.contains("VisionStale"), "vision stale again: {line}");
             eprintln!("fault_camera: a later fault halt, re-armed: {line}");

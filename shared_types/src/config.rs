@@ -416,6 +416,15 @@ pub struct SupervisorConfig {
     /// SA hands over to CT when the controller's SA error falls below this, or when the
     /// target screw is occluded by the tool.
     pub sa_done_error: f64,
+    /// SCHED_FIFO priority of the supervisor's loop, below the controller's: supervisor/mode
+    /// is critical, and on a loaded 2-core VM a SCHED_OTHER supervisor was once starved past
+    /// its 120 ms budget. It uses well under 1 % of a core, so it cannot starve anyone.
+    #[serde(default = "default_supervisor_priority")]
+    pub rt_priority: i32,
+}
+
+fn default_supervisor_priority() -> i32 {
+    40
 }
 
 impl CheckConfig for SupervisorConfig {
@@ -456,7 +465,13 @@ impl CheckConfig for SupervisorConfig {
             5.0,
         )?;
         check_number(&join(key, "hand_confirm_s"), self.hand_confirm_s, 0.0, 5.0)?;
-        check_number(&join(key, "sa_done_error"), self.sa_done_error, 1e-6, 1.0)
+        check_number(&join(key, "sa_done_error"), self.sa_done_error, 1e-6, 1.0)?;
+        check_number(
+            &join(key, "rt_priority"),
+            self.rt_priority.into(),
+            1.0,
+            98.0,
+        )
     }
 }
 

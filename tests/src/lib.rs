@@ -327,7 +327,12 @@ pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut() -> Atte
     match attempt() {
         Attempt::Done(v) => v,
         Attempt::MetOverrun(seen) => {
-            eprintln!("{what}: OVERRUN (a machine pause, not injected): {seen}; re-running once");
+            // Straight to stderr, past the test harness's capture: a passing test says so too.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "{what}: OVERRUN (a machine pause, not injected): {seen}; re-running once"
+            );
             match attempt() {
                 Attempt::Done(v) => v,
                 Attempt::MetOverrun(again) => {

@@ -161,6 +161,7 @@ mod tests {
             hand_filter_tau_s: 0.0,
             hand_confirm_s: 0.1,
             sa_done_error: 0.002,
+            rt_priority: 40,
         }
     }
 

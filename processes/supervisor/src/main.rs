@@ -47,6 +47,10 @@ fn run(args: Args) -> Result<()> {
     let mut mode_out = node
         .publisher(&streams::SUPERVISOR_MODE)
         .context("opening supervisor/mode")?;
+    // supervisor/mode is critical: the loop must not starve behind perception or a hog.
+    if let Err(e) = cell_runtime::rt::set_fifo_priority(config.supervisor.rt_priority) {
+        tracing::warn!("supervisor: {e}; running without it");
+    }
     let mut clock = Clock::join(args.cell.clock(), &ipc, "supervisor", Rank::Supervisor, &[])?;
     let mut supervisor = Supervisor::new(&config, clock.now_ns());
     let mut timer = Ticker::new(streams::SUPERVISOR_MODE.spec.period_ns());

@@ -339,6 +339,13 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<i32> {
             eprintln!("replay: stopped by signal");
             return Ok(0);
         }
+        // The cell ended its run first: nothing is left to replay into.
+        Err(ReplayError::CellGone) => {
+            eprintln!(
+                "replay: the simulated cell stopped; the rest of the recording is not replayed"
+            );
+            return Ok(0);
+        }
         Err(e) => return Err(e.into()),
     };
     println!(
