@@ -145,9 +145,9 @@ const SUPERVISOR_MODE_SPEC: StreamSpec = spec!("supervisor/mode", SupervisorMode
 const CONTROLLER_STATUS_SPEC: StreamSpec = spec!("controller/status", ControllerStatus,
     rate 1000.0, budget None, Criticality::Informational,
     by "controller", to ["supervisor", "screw_vision"], buffer 128);
-// A re-arm is honoured only while it is fresh: one nominal period.
+// A re-arm is honoured only while it is fresh: two nominal periods, like every budget.
 const OPERATOR_REARM_SPEC: StreamSpec = spec!("operator/rearm", RearmRequest, rate 1.0,
-    budget Some(1000.0), Criticality::Informational,
+    budget Some(2000.0), Criticality::Informational,
     by "cell rearm", to ["controller"], buffer 4);
 const WORLD_TRUTH_SPEC: StreamSpec = spec!("world/truth", WorldTruth, rate 100.0,
     budget None, Criticality::Informational,
