@@ -8,11 +8,7 @@ use std::time::Duration;
 /// The campaign runs the cell on real time (faults are timed on the wall).
 #[test]
 fn twenty_faults_halt_in_budget_and_recover() {
-    let mut tries = 0;
-    retry_once_after_overrun("chaos", || {
-        tries += 1;
-        campaign(&format!("chaos{tries}"))
-    });
+    retry_once_after_overrun("chaos", |k| campaign(&format!("chaos{k}")));
 }
 
 fn campaign(name: &str) -> Attempt<()> {

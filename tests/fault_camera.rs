@@ -28,11 +28,7 @@ fn started(line: &str, name: &str) -> Option<i32> {
 /// On real time: the budgets are the deployed ones.
 #[test]
 fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
-    let mut tries = 0;
-    retry_once_after_overrun("fault_camera", || {
-        tries += 1;
-        camera_kill(&format!("camkill{tries}"))
-    });
+    retry_once_after_overrun("fault_camera", |k| camera_kill(&format!("camkill{k}")));
 }
 
 fn camera_kill(name: &str) -> Attempt<()> {

@@ -41,11 +41,7 @@ impl Drop for Hog {
 /// On real time: a hog on simulated time would prove nothing.
 #[test]
 fn a_cpu_hog_beside_the_cell_causes_no_fault_halt() {
-    let mut tries = 0;
-    retry_once_after_overrun("loaded_machine", || {
-        tries += 1;
-        loaded_run(&format!("loaded{tries}"))
-    });
+    retry_once_after_overrun("loaded_machine", |k| loaded_run(&format!("loaded{k}")));
 }
 
 fn loaded_run(name: &str) -> Attempt<()> {

@@ -322,9 +322,10 @@ pub enum Attempt<T> {
 }
 
 /// Runs a real-time test once more if it met an `Overrun` halt it did not inject, and says so
-/// on stderr. Budgets never change; a second `Overrun` fails the test.
-pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut() -> Attempt<T>) -> T {
-    match attempt() {
+/// on stderr. `attempt` gets the try's number (1, 2), to name its isolation. Budgets never
+/// change; a second `Overrun` fails the test.
+pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut(u32) -> Attempt<T>) -> T {
+    match attempt(1) {
         Attempt::Done(v) => v,
         Attempt::MetOverrun(seen) => {
             // Straight to stderr, past the test harness's capture: a passing test says so too.
@@ -333,7 +334,7 @@ pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut() -> Atte
                 std::io::stderr(),
                 "{what}: OVERRUN (a machine pause, not injected): {seen}; re-running once"
             );
-            match attempt() {
+            match attempt(2) {
                 Attempt::Done(v) => v,
                 Attempt::MetOverrun(again) => {
                     panic!("{what}: a machine pause again on the re-run: {again}")

@@ -615,12 +615,12 @@ mod tests {
         }
     }
 
-    /// Moves in HA at speed, then freezes the measured state `stale_ticks` behind the
-    /// commands and latches on `make_fault`; returns the last command before the halt and the
-    /// halt's first command.
+    /// Moves in HA at speed, then holds the measured state `stale_ticks` behind the commands
+    /// and judges it stale (the controller itself late too, with `overrun`); returns the last
+    /// command before the halt, the halt's first command and its status.
     fn halt_behind(
         stale_ticks: usize,
-        make_fault: for<'a> fn(CellInputs<'a>) -> CellInputs<'a>,
+        overrun: bool,
     ) -> (RobotCommand, RobotCommand, ControllerStatus) {
         let (mut c, mut w) = armed();
         let mut history = Vec::new();
@@ -631,67 +631,48 @@ mod tests {
             follow(&mut w, &cmd);
             last = cmd;
         }
-        // The measurement the controller still holds is `stale_ticks` old.
         let old = history[history.len() - 1 - stale_ticks];
         follow(&mut w, &old);
-        let (cmd, st) = tick(&mut c, &make_fault(inputs(&w)));
+        let late = CellInputs {
+            state: Input::Stale(&w.state),
+            overrun,
+            ..inputs(&w)
+        };
+        let (cmd, st) = tick(&mut c, &late);
         (last, cmd, st)
     }
 
-    #[test]
-    fn a_stop_from_a_stale_state_starts_at_the_last_command_not_the_old_measurement() {
-        let limits = ControllerParams::default().robot.limits;
-        let period = ControllerParams::default().period;
-        fn stale(i: CellInputs<'_>) -> CellInputs<'_> {
-            CellInputs {
-                state: match i.state {
-                    Input::Fresh(s) => Input::Stale(s),
-                    other => other,
-                },
-                ..i
-            }
-        }
-        let (last, first, st) = halt_behind(40, stale);
-        assert_eq!(st.halt_reason, HaltReason::RobotStateStale as u32);
-        let moved: f64 = (0..7).map(|i| (last.q_dot[i]).abs()).sum();
-        assert!(moved > 0.05, "the arm was moving ({moved} rad/s in all)");
+    /// Every joint's first halt step stays within one tick of its velocity limit.
+    fn assert_no_jump(last: &RobotCommand, first: &RobotCommand) {
+        let p = ControllerParams::default();
         for i in 0..7 {
             let step = (first.q[i] - last.q[i]).abs();
             assert!(
-                step <= limits.v_max[i] * period * (1.0 + 1e-6),
+                step <= p.robot.limits.v_max[i] * p.period * (1.0 + 1e-6),
                 "joint {i}: the halt's first command steps {step} rad from the last command"
             );
         }
     }
 
     #[test]
+    fn a_stop_from_a_stale_state_starts_at_the_last_command_not_the_old_measurement() {
+        let (last, first, st) = halt_behind(40, false);
+        assert_eq!(st.halt_reason, HaltReason::RobotStateStale as u32);
+        let moved: f64 = last.q_dot.iter().map(|v| v.abs()).sum();
+        assert!(moved > 0.05, "the arm was moving ({moved} rad/s in all)");
+        assert_no_jump(&last, &first);
+    }
+
+    #[test]
     fn an_overrun_latches_its_own_reason_and_stops_without_a_jump() {
-        let limits = ControllerParams::default().robot.limits;
-        let period = ControllerParams::default().period;
         // The controller itself woke 40 ms late: every input looks old, the state too.
-        fn late(i: CellInputs<'_>) -> CellInputs<'_> {
-            CellInputs {
-                overrun: true,
-                state: match i.state {
-                    Input::Fresh(s) => Input::Stale(s),
-                    other => other,
-                },
-                ..i
-            }
-        }
-        let (last, first, st) = halt_behind(40, late);
+        let (last, first, st) = halt_behind(40, true);
         assert_eq!(
             st.halt_reason,
             HaltReason::Overrun as u32,
             "not RobotStateStale"
         );
-        for i in 0..7 {
-            let step = (first.q[i] - last.q[i]).abs();
-            assert!(
-                step <= limits.v_max[i] * period * (1.0 + 1e-6),
-                "joint {i}: {step}"
-            );
-        }
+        assert_no_jump(&last, &first);
     }
 
     #[test]

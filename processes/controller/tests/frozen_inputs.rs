@@ -6,28 +6,16 @@ use cell_controller::cell::CellController;
 use cell_controller::rt_loop::{run_tick, InputPorts, LoopStats, TickContext, TickOutputs};
 use cell_controller::ControllerParams;
 use cell_runtime::clock::monotonic_ns;
-use cell_runtime::node::{CellNode, IpcSettings};
+use cell_runtime::node::CellNode;
 use shared_types::samples::{HaltReason, Mode};
 use shared_types::streams;
 
-/// Removes the test's shared-memory files once its nodes (declared later) are gone.
-struct ShmCleanup(IpcSettings);
-
-impl Drop for ShmCleanup {
-    fn drop(&mut self) {
-        let _ = cell_runtime::node::remove_shared_memory(&self.0);
-    }
-}
+mod isolation;
 
 #[test]
 fn a_republished_state_whose_source_time_stands_still_goes_stale() {
-    let dir = tempfile::tempdir().unwrap();
-    let ipc = IpcSettings::new(
-        dir.path().to_str().unwrap(),
-        &format!("fz{}_", std::process::id()),
-    )
-    .unwrap();
-    let _shm = ShmCleanup(ipc.clone());
+    let iso = isolation::Isolated::new("fz");
+    let ipc = iso.ipc.clone();
     let node = CellNode::create("controller", &ipc).unwrap();
     let peers = CellNode::create("peers", &ipc).unwrap();
     let mut state_out = peers.publisher(&streams::ROBOT_STATE).unwrap();

@@ -11,31 +11,19 @@ use cell_controller::rt_loop::{
 };
 use cell_controller::ControllerParams;
 use cell_runtime::clock::monotonic_ns;
-use cell_runtime::node::{CellNode, IpcSettings};
+use cell_runtime::node::CellNode;
 use shared_types::samples::Mode;
 use shared_types::streams;
 
 #[global_allocator]
 static ALLOCATOR: AllocDisabler = AllocDisabler;
 
-/// Removes the test's shared-memory files once its nodes (declared later) are gone.
-struct ShmCleanup(IpcSettings);
-
-impl Drop for ShmCleanup {
-    fn drop(&mut self) {
-        let _ = cell_runtime::node::remove_shared_memory(&self.0);
-    }
-}
+mod isolation;
 
 #[test]
 fn ten_thousand_rt_ticks_do_not_allocate() {
-    let dir = tempfile::tempdir().unwrap();
-    let ipc = IpcSettings::new(
-        dir.path().to_str().unwrap(),
-        &format!("na{}_", std::process::id()),
-    )
-    .unwrap();
-    let _shm = ShmCleanup(ipc.clone());
+    let iso = isolation::Isolated::new("na");
+    let ipc = iso.ipc.clone();
     let node = CellNode::create("controller", &ipc).unwrap();
     let peers = CellNode::create("peers", &ipc).unwrap();
     let mut state_out = peers.publisher(&streams::ROBOT_STATE).unwrap();
@@ -131,13 +119,8 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
 #[test]
 fn waiting_on_the_simulated_clock_does_not_allocate() {
     use cell_runtime::sim_clock::{Rank, SimClock, SimWake};
-    let dir = tempfile::tempdir().unwrap();
-    let ipc = IpcSettings::new(
-        dir.path().to_str().unwrap(),
-        &format!("nasim{}_", std::process::id()),
-    )
-    .unwrap();
-    let _shm = ShmCleanup(ipc.clone());
+    let iso = isolation::Isolated::new("nasim");
+    let ipc = iso.ipc.clone();
     let clock = SimClock::create(&ipc, 1, false).unwrap();
     let mut me = clock.join("controller", Rank::Controller, &[]).unwrap();
     let owner = std::thread::spawn(move || {
@@ -160,5 +143,4 @@ fn waiting_on_the_simulated_clock_does_not_allocate() {
     assert_eq!(violation_count(), 0, "allocations in the clock wait");
     drop(me);
     assert_eq!(owner.join().unwrap(), 0);
-    SimClock::remove(&ipc);
 }

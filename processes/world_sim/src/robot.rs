@@ -138,6 +138,9 @@ pub struct RobotEvents {
     pub stopped: bool,
 }
 
+/// Relative tolerance of the limit checks: floating-point rounding of a value on its limit.
+const ROUNDING: f64 = 1e-9;
+
 /// The simulated arm: measured state, watchdog and limit enforcement.
 #[derive(Debug, Clone)]
 pub struct RobotSim {
@@ -290,7 +293,15 @@ impl RobotSim {
     /// The first limit the command breaks, position first.
     pub fn violation(&self, c: &JointCommand) -> Option<LimitViolation> {
         let l = &self.params.limits;
-        let dt = self.params.period_s;
+        // On real time the two 1 kHz loops are asynchronous: a command may come two controller
+        // periods after the last one applied (its sequence says so), and then covers two
+        // periods of motion. At most the watchdog's worth: an older gap is a lost link.
+        let most = (self.params.watchdog_ns as f64 / (self.params.period_s * 1e9)).max(1.0);
+        let periods = match self.applied_sequence {
+            Some(applied) if c.sequence > applied => ((c.sequence - applied) as f64).min(most),
+            _ => 1.0,
+        };
+        let dt = self.params.period_s * periods;
         (0..JOINTS).find_map(|i| {
             let implied = (c.q[i] - self.q[i]) / dt;
             let v_slack = self.params.implied_velocity_slack(i);
@@ -312,7 +323,9 @@ impl RobotSim {
             ];
             checks.into_iter().find_map(|(kind, value, min, max)| {
                 let limit = if value < min { min } else { max };
-                (value < min || value > max).then_some(LimitViolation {
+                // Rounding, not slack: the controller's OTG lands exactly on a limit.
+                let tol = ROUNDING * limit.abs();
+                (value < min - tol || value > max + tol).then_some(LimitViolation {
                     joint: i,
                     kind,
                     value,
