@@ -252,11 +252,8 @@ impl CellController {
         if !measured_fresh {
             return last;
         }
-        let p = self.controller.params();
-        let lag = LAG_TICKS * p.period;
-        let tracking =
-            (0..7).all(|i| (last.q[i] - measured.q[i]).abs() <= p.robot.limits.v_max[i] * lag);
-        if tracking {
+        let lag = LAG_TICKS * self.controller.params().period;
+        if self.within_travel(&measured.q.into(), lag) {
             last
         } else {
             *measured
@@ -267,9 +264,16 @@ impl CellController {
     /// the last command by at most its velocity limit times the state budget plus its lag.
     fn tracking(&self, state: &RobotState) -> bool {
         let p = self.controller.params();
-        let behind = p.state_budget + LAG_TICKS * p.period;
-        let last = &self.out.command;
-        (0..7).all(|i| (last.q[i] - state.q[i]).abs() <= p.robot.limits.v_max[i] * behind)
+        self.within_travel(&state.q, p.state_budget + LAG_TICKS * p.period)
+    }
+
+    /// Whether every joint of `q` is within `seconds` of full-speed travel of the last command.
+    fn within_travel(&self, q: &[f64; 7], seconds: f64) -> bool {
+        let (last, v_max) = (
+            &self.out.command.q,
+            &self.controller.params().robot.limits.v_max,
+        );
+        (0..7).all(|i| (last[i] - q[i]).abs() <= v_max[i] * seconds)
     }
 
     /// Clears the latch on a new re-arm request that is fresh and names this latch, if this
@@ -479,6 +483,14 @@ mod tests {
         (cmd, st)
     }
 
+    /// Runs `ticks` ticks of a perfect robot that follows every command.
+    fn run(c: &mut CellController, w: &mut World, ticks: usize) {
+        for _ in 0..ticks {
+            let (cmd, _) = tick(c, &inputs(w));
+            follow(w, &cmd);
+        }
+    }
+
     /// Feeds the command back as the measured state (a perfect position-controlled robot).
     fn follow(w: &mut World, cmd: &RobotCommand) {
         w.state.q = cmd.q;
@@ -678,10 +690,7 @@ mod tests {
     #[test]
     fn a_measurement_far_from_the_commands_latches_a_tracking_error() {
         let (mut c, mut w) = armed();
-        for _ in 0..100 {
-            let (cmd, _) = tick(&mut c, &inputs(&w));
-            follow(&mut w, &cmd);
-        }
+        run(&mut c, &mut w, 100);
         // A robot that lags by a few ticks is tracking; one 0.2 rad off is not (the bound
         // is v_max times the 40 ms budget plus the lag: 0.083 rad on joint 0).
         w.state.q[0] += 0.01;
@@ -695,10 +704,7 @@ mod tests {
     #[test]
     fn a_rearm_is_honoured_only_fresh_naming_the_latch_and_at_standstill() {
         let (mut c, mut w) = armed();
-        for _ in 0..300 {
-            let (cmd, _) = tick(&mut c, &inputs(&w));
-            follow(&mut w, &cmd);
-        }
+        run(&mut c, &mut w, 300);
         let lost_kinect = CellInputs {
             skeleton_fresh: false,
             ..inputs(&w)
@@ -713,10 +719,7 @@ mod tests {
         follow(&mut w, &cmd);
         assert_eq!(st.halt_latched, 1);
         assert_eq!(c.last_refusal, Some(RearmRefusal::Moving));
-        for _ in 0..3000 {
-            let (cmd, _) = tick(&mut c, &inputs(&w));
-            follow(&mut w, &cmd);
-        }
+        run(&mut c, &mut w, 3000);
         // At rest now. A request that names another latch (an old or a recorded one): refused.
         w.rearm.fill(HaltReason::AwaitingRearm);
         w.rearms += 1;

@@ -58,9 +58,7 @@ pub fn follow_cell(
 ) -> Result<ClockKind, SimClockError> {
     let running = || {
         std::fs::metadata(crate::sim_clock::segment_path(ipc)).is_ok()
-            && SimClock::open_or_create(ipc).is_ok_and(|c| {
-                c.owner_pid() != 0 && crate::liveness::process_alive(c.owner_pid() as i32)
-            })
+            && SimClock::open_or_create(ipc).is_ok_and(|c| c.owner_pid() != 0 && !c.owner_gone())
     };
     let kind = match asked {
         Some(kind) => kind,
@@ -156,8 +154,7 @@ impl Clock {
             None if self.left => {
                 // Off the barrier: simulated time moves by itself; look at it now and then.
                 while now_ns() < deadline_ns {
-                    let owner = simulated().map_or(0, |c| c.owner_pid());
-                    if owner != 0 && !crate::liveness::process_alive(owner as i32) {
+                    if simulated().is_some_and(|c| c.owner_gone()) {
                         return Err(ClockStop::OwnerGone);
                     }
                     std::thread::sleep(std::time::Duration::from_millis(1));

@@ -329,6 +329,12 @@ impl SimClock {
         self.seg.owner_pid.load(Acquire)
     }
 
+    /// True once world_sim took the clock and its process is gone: time will not move again.
+    pub fn owner_gone(&self) -> bool {
+        let owner = self.owner_pid();
+        owner != 0 && !process_alive(owner as i32)
+    }
+
     /// Instants run so far.
     pub fn instants(&self) -> u64 {
         self.seg.instants.load(Relaxed)
@@ -520,8 +526,7 @@ impl Participant {
             if s.go.load(Acquire) != go {
                 return SimWake::Released(self.clock.now_ns());
             }
-            let owner = seg.owner_pid.load(Acquire);
-            if owner != 0 && !process_alive(owner as i32) {
+            if self.clock.owner_gone() {
                 return SimWake::OwnerGone;
             }
             if interruptible && crate::signals::requested_anywhere() {

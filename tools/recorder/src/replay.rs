@@ -227,8 +227,7 @@ impl Player<'_> {
                 // A simulated cell's time moves by itself; look at it again shortly, and stop
                 // when the cell, and so its time, is gone.
                 Some(clock) => {
-                    let owner = clock.owner_pid() as i32;
-                    if owner != 0 && !cell_runtime::liveness::process_alive(owner) {
+                    if clock.owner_gone() {
                         return Err(ReplayError::CellGone);
                     }
                     std::thread::sleep(std::time::Duration::from_millis(1));
