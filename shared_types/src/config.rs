@@ -303,6 +303,10 @@ pub struct ControllerConfig {
     pub screw_min_depth_m: f64,
     /// Task-error norm under which HA and SA count as converged.
     pub converged_error: f64,
+    /// The cell was started for replay: the controller takes samples that `cell replay`
+    /// published (flagged replayed) as input. Off in a cell that moves for real.
+    #[serde(default)]
+    pub accept_replayed_input: bool,
 }
 
 impl CheckConfig for ControllerConfig {

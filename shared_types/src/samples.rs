@@ -26,7 +26,7 @@ pub const MAX_HOLES: usize = 32;
 /// The header every sample starts with.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.SampleHeader.v1")]
+#[type_name("robotcell.SampleHeader.v2")]
 pub struct SampleHeader {
     /// Per-publisher sequence number, starting at 0 and moving forward by one per sample.
     pub sequence: u64,
@@ -34,6 +34,20 @@ pub struct SampleHeader {
     pub source_time_ns: u64,
     /// When the sample was handed to iceoryx2 [ns, CLOCK_MONOTONIC].
     pub publish_time_ns: u64,
+    /// [`header_flags`] bits: where the data came from.
+    pub flags: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// Bits of [`SampleHeader::flags`].
+pub mod header_flags {
+    /// Published by `cell replay`, or computed from a sample that was: recorded data, not
+    /// the cell's own. The controller refuses it on every critical stream unless its config
+    /// says the cell was started for replay (`controller.accept_replayed_input`).
+    pub const REPLAYED: u32 = 1 << 0;
+    /// Every bit defined so far.
+    pub const ALL: u32 = REPLAYED;
 }
 
 /// A payload that travels on a stream: it starts with a [`SampleHeader`] and can check itself.
@@ -73,7 +87,7 @@ pub mod robot_status {
 /// robot/state: the measured joint state, published by world_sim or a robot driver at 1 kHz.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.RobotState.v1")]
+#[type_name("robotcell.RobotState.v2")]
 pub struct RobotState {
     /// Common header; source time is the measurement instant.
     pub header: SampleHeader,
@@ -138,7 +152,7 @@ pub mod command_flags {
 /// robot/command: the joint command, published by the controller at 1 kHz.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.RobotCommand.v1")]
+#[type_name("robotcell.RobotCommand.v2")]
 pub struct RobotCommand {
     /// Common header; source time is the tick that computed the command.
     pub header: SampleHeader,
@@ -164,7 +178,7 @@ pub mod encoding {
 /// camera/image: one 1024x768 mono8 frame with the joint state at capture.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.CameraImage.v1")]
+#[type_name("robotcell.CameraImage.v2")]
 pub struct CameraImage {
     /// Common header; source time is the capture instant.
     pub header: SampleHeader,
@@ -208,7 +222,7 @@ pub enum SkeletonJoint {
 /// kinect/skeleton: one tracked user, in the Kinect frame K.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.KinectSkeleton.v1")]
+#[type_name("robotcell.KinectSkeleton.v2")]
 pub struct KinectSkeleton {
     /// Common header; source time is the Kinect capture instant.
     pub header: SampleHeader,
@@ -268,7 +282,7 @@ pub struct Hole {
 /// vision/screws: the hole table, one per processed image.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.ScrewTable.v1")]
+#[type_name("robotcell.ScrewTable.v2")]
 pub struct ScrewTable {
     /// Common header; source time is the capture instant of the image.
     pub header: SampleHeader,
@@ -322,7 +336,7 @@ impl TransitionReason {
 /// supervisor/mode: the mode the controller must run, at 100 Hz and on every change.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.SupervisorMode.v1")]
+#[type_name("robotcell.SupervisorMode.v2")]
 pub struct SupervisorMode {
     /// Common header.
     pub header: SampleHeader,
@@ -368,6 +382,15 @@ pub enum HaltReason {
     /// The measured state is further from the last command than a robot that follows it can
     /// be (its velocity limit times the state budget and its lag): stuck, or not ours.
     TrackingError = 12,
+    /// The robot side reported a fault of its own: it clamped a command that broke a limit,
+    /// or it stopped by itself (robot/state `status`, [`robot_status`]).
+    RobotFault = 13,
+    /// A critical input carried [`header_flags::REPLAYED`]: recorded data in a cell that was
+    /// not started for replay.
+    ReplayedInput = 14,
+    /// A robot/state, supervisor/mode, vision/screws or kinect/skeleton publisher restarted
+    /// (a new one after the old went quiet): a new source is never adopted without a re-arm.
+    PublisherRestarted = 15,
 }
 
 impl HaltReason {
@@ -388,6 +411,9 @@ impl HaltReason {
             AwaitingRearm,
             Overrun,
             TrackingError,
+            RobotFault,
+            ReplayedInput,
+            PublisherRestarted,
         ]
         .get(value as usize)
         .copied()
@@ -401,7 +427,7 @@ pub const LATENCY_BUCKETS: usize = 16;
 /// controller/status: what the controller runs and how its loop keeps time, at 1 kHz.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.ControllerStatus.v1")]
+#[type_name("robotcell.ControllerStatus.v2")]
 pub struct ControllerStatus {
     /// Common header.
     pub header: SampleHeader,
@@ -433,15 +459,73 @@ pub struct ControllerStatus {
     pub compute_ns_max: u64,
     /// Worst wake-up latency so far [ns].
     pub wakeup_ns_max: u64,
+    /// Re-arm requests refused so far.
+    pub refused_rearms: u64,
+    /// Replayed samples refused on critical inputs so far.
+    pub refused_replayed: u64,
+    /// SA or CT targets refused so far (off the flank, out of reach, not an untightened
+    /// screw, CT without a converged SA).
+    pub refused_targets: u64,
+    /// [`Refusal`] of the last refusal, or 0.
+    pub last_refusal: u32,
+    /// The robot/state `status` bits of the newest measurement ([`robot_status`]).
+    pub robot_status: u32,
 }
 impl_payload!(ControllerStatus);
+
+/// Why the controller refused something it was given (controller/status `last_refusal`).
+/// A refusal never moves the arm: a refused re-arm keeps the latch, a refused target halts.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Refusal {
+    /// Nothing refused yet.
+    None = 0,
+    /// A re-arm while an input was unhealthy.
+    RearmInputUnhealthy = 1,
+    /// A re-arm before the arm came to rest.
+    RearmMoving = 2,
+    /// A re-arm older than its age budget (delayed or recorded).
+    RearmOld = 3,
+    /// A re-arm naming another halt reason than the latched one.
+    RearmOtherLatch = 4,
+    /// A sample flagged [`header_flags::REPLAYED`] on a critical input.
+    ReplayedSample = 5,
+    /// An SA target off the flank plane by more than the calibration tolerance.
+    TargetOffFlank = 6,
+    /// An SA target outside the arm's reachable workspace.
+    TargetOutOfReach = 7,
+    /// An SA target whose row does not hold an untightened screw.
+    TargetNotAScrew = 8,
+    /// CT asked for without the controller's own converged SA on that hole.
+    TighteningWithoutApproach = 9,
+}
+
+impl Refusal {
+    /// Every refusal, in wire order.
+    pub const ALL: [Refusal; 10] = [
+        Refusal::None,
+        Refusal::RearmInputUnhealthy,
+        Refusal::RearmMoving,
+        Refusal::RearmOld,
+        Refusal::RearmOtherLatch,
+        Refusal::ReplayedSample,
+        Refusal::TargetOffFlank,
+        Refusal::TargetOutOfReach,
+        Refusal::TargetNotAScrew,
+        Refusal::TighteningWithoutApproach,
+    ];
+    /// Decodes a wire value.
+    pub fn from_wire(value: u32) -> Option<Refusal> {
+        Refusal::ALL.get(value as usize).copied()
+    }
+}
 
 /// operator/rearm: an operator's request to clear the controller's fault latch (`cell rearm`).
 /// The controller honours it only while it is fresh, names the latch it clears, every input
 /// is healthy and the arm stands still.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.RearmRequest.v2")]
+#[type_name("robotcell.RearmRequest.v3")]
 pub struct RearmRequest {
     /// Common header; every new sample is a new request.
     pub header: SampleHeader,
@@ -487,7 +571,7 @@ pub struct TruthHole {
 /// world/truth: simulation ground truth, for the sim sources, tests and the recorder only.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.WorldTruth.v1")]
+#[type_name("robotcell.WorldTruth.v2")]
 pub struct WorldTruth {
     /// Common header.
     pub header: SampleHeader,
@@ -522,18 +606,18 @@ mod tests {
     /// Sizes are part of the wire contract: a change here must bump the type name's version.
     #[test]
     fn sizes_are_fixed() {
-        assert_eq!(size_of::<SampleHeader>(), 24);
-        assert_eq!(size_of::<RobotState>(), 152);
-        assert_eq!(size_of::<RobotCommand>(), 200);
-        assert_eq!(size_of::<CameraImage>(), 96 + IMAGE_BYTES);
-        assert_eq!(size_of::<KinectSkeleton>(), 456);
+        assert_eq!(size_of::<SampleHeader>(), 32);
+        assert_eq!(size_of::<RobotState>(), 160);
+        assert_eq!(size_of::<RobotCommand>(), 208);
+        assert_eq!(size_of::<CameraImage>(), 104 + IMAGE_BYTES);
+        assert_eq!(size_of::<KinectSkeleton>(), 464);
         assert_eq!(size_of::<Hole>(), 56);
-        assert_eq!(size_of::<ScrewTable>(), 96 + MAX_HOLES * 56);
-        assert_eq!(size_of::<SupervisorMode>(), 80);
-        assert_eq!(size_of::<ControllerStatus>(), 264);
+        assert_eq!(size_of::<ScrewTable>(), 104 + MAX_HOLES * 56);
+        assert_eq!(size_of::<SupervisorMode>(), 88);
+        assert_eq!(size_of::<ControllerStatus>(), 304);
         assert_eq!(size_of::<TruthHole>(), 32);
-        assert_eq!(size_of::<WorldTruth>(), 144 + MAX_HOLES * 32);
-        assert_eq!(size_of::<RearmRequest>(), 32);
+        assert_eq!(size_of::<WorldTruth>(), 152 + MAX_HOLES * 32);
+        assert_eq!(size_of::<RearmRequest>(), 40);
     }
 
     #[test]
@@ -557,15 +641,16 @@ mod tests {
 
     #[test]
     fn field_offsets_are_fixed() {
-        assert_eq!(core::mem::offset_of!(RobotState, q), 24);
-        assert_eq!(core::mem::offset_of!(RobotState, status), 136);
-        assert_eq!(core::mem::offset_of!(CameraImage, pixels), 96);
-        assert_eq!(core::mem::offset_of!(KinectSkeleton, confidence), 384);
-        assert_eq!(core::mem::offset_of!(ScrewTable, holes), 96);
+        assert_eq!(core::mem::offset_of!(RobotState, q), 32);
+        assert_eq!(core::mem::offset_of!(RobotState, status), 144);
+        assert_eq!(core::mem::offset_of!(CameraImage, pixels), 104);
+        assert_eq!(core::mem::offset_of!(KinectSkeleton, confidence), 392);
+        assert_eq!(core::mem::offset_of!(ScrewTable, holes), 104);
         assert_eq!(
             core::mem::offset_of!(ControllerStatus, wakeup_histogram),
-            176
+            184
         );
+        assert_eq!(core::mem::offset_of!(SampleHeader, flags), 24);
     }
 
     #[test]
@@ -575,6 +660,8 @@ mod tests {
             sequence: 7,
             source_time_ns: 11,
             publish_time_ns: 13,
+            flags: header_flags::REPLAYED,
+            reserved: 0,
         };
         s.q = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7];
         s.status = robot_status::LINK_LOST;
@@ -624,7 +711,15 @@ mod tests {
         assert_eq!(HaltReason::from_wire(10), Some(HaltReason::AwaitingRearm));
         assert_eq!(HaltReason::from_wire(11), Some(HaltReason::Overrun));
         assert_eq!(HaltReason::from_wire(12), Some(HaltReason::TrackingError));
-        assert_eq!(HaltReason::from_wire(13), None);
+        assert_eq!(
+            HaltReason::from_wire(15),
+            Some(HaltReason::PublisherRestarted)
+        );
+        assert_eq!(HaltReason::from_wire(16), None);
+        for r in Refusal::ALL {
+            assert_eq!(Refusal::from_wire(r as u32), Some(r));
+        }
+        assert_eq!(Refusal::from_wire(Refusal::ALL.len() as u32), None);
         assert_eq!(TransitionReason::from_wire(8), None);
     }
 }

@@ -286,7 +286,7 @@ mod tests {
     fn the_markdown_table_has_a_row_per_stream() {
         let table = markdown_table();
         assert_eq!(table.lines().count(), 2 + STREAMS.len());
-        assert!(table.contains("| robot/state | `robotcell.RobotState.v1` | 152 |"));
+        assert!(table.contains("| robot/state | `robotcell.RobotState.v2` | 160 |"));
         assert!(table.contains("while in HA"));
     }
 }

@@ -179,6 +179,12 @@ fn check_index(field: &'static str, value: i32, len: usize) -> Result<(), Sample
 
 impl Validate for SampleHeader {
     fn validate(&self) -> Result<(), SampleError> {
+        if self.flags & !header_flags::ALL != 0 {
+            return Err(SampleError::UnknownValue {
+                field: "header.flags",
+                value: self.flags as i64,
+            });
+        }
         if self.source_time_ns > self.publish_time_ns {
             return Err(SampleError::TimeOrder {
                 source_ns: self.source_time_ns,

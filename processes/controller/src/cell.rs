@@ -2,9 +2,13 @@
 //!
 //! Each tick takes the newest sample of each input with its freshness, never waiting:
 //! - the supervisor's mode picks the task (HA, SA, CT, or the paper's halting, eq. 8);
-//! - a stale or dead critical input, a silent supervisor, an invalid sample, a robot that
-//!   lost its link, a command past a limit, an OTG error or SIGTERM latch a *fault halt*: a
-//!   jerk-limited stop that starts from the measured state;
+//! - a stale or dead critical input, a silent supervisor, an invalid sample, a second or a
+//!   restarted publisher, a replayed sample, a robot that lost its link or reports a fault, a
+//!   measurement the commands cannot explain, a command past a limit, an OTG error or SIGTERM
+//!   latch a *fault halt*: a jerk-limited stop that never steps back;
+//! - an SA target off the flank, out of reach or not an untightened screw, and CT without
+//!   the controller's own converged SA on that hole, are refused: the paper's halting (eq. 8),
+//!   counted in controller/status; after a halt in CT the controller only retreats;
 //! - the latch clears only on an operator's re-arm, and only while every input is healthy.
 //!   The controller starts latched (`AwaitingRearm`): a process that starts never starts
 //!   motion by itself.
@@ -14,10 +18,11 @@
 use crate::controller::{Controller, StepError, StepInput, StepOutput, StepStatus, TaskCommand};
 use crate::otg::JointState;
 use crate::params::ControllerParams;
+use crate::target::holds_untightened_screw;
 use nalgebra::Vector3;
 use shared_types::samples::{
-    command_flags, robot_status, ControllerStatus, HaltReason, Mode, RearmRequest, RobotCommand,
-    RobotState, ScrewTable, SupervisorMode,
+    command_flags, header_flags, robot_status, ControllerStatus, HaltReason, HoleState, Mode,
+    RearmRequest, Refusal, RobotCommand, RobotState, ScrewTable, SupervisorMode,
 };
 
 /// A sample with its freshness, as the reader judged it against the stream's budget.
@@ -60,8 +65,8 @@ pub struct CellInputs<'a> {
     pub screws: Input<&'a ScrewTable>,
     /// Whether the skeleton stream is fresh (critical in HA).
     pub skeleton_fresh: bool,
-    /// Invalid samples rejected so far on the critical inputs (cumulative).
-    pub rejected_samples: u64,
+    /// What the critical inputs' readers counted so far.
+    pub critical: CriticalCounts,
     /// Re-arm requests received so far (cumulative).
     pub rearm_requests: u64,
     /// The newest re-arm request, judged against its age budget.
@@ -70,6 +75,37 @@ pub struct CellInputs<'a> {
     pub terminate: bool,
     /// Real time: this tick woke later than the robot/state budget after the previous one.
     pub overrun: bool,
+}
+
+/// What the readers of the critical inputs (robot/state, supervisor/mode, vision/screws,
+/// kinect/skeleton) counted so far, cumulative: the controller latches on any increase.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CriticalCounts {
+    /// Samples rejected (invalid, out of order) plus changes of publisher: a stream of the
+    /// cell has one publisher, so a second one is a fault.
+    pub rejected: u64,
+    /// New publishers after the old one went quiet: a restart is never adopted in silence.
+    pub restarts: u64,
+    /// Samples flagged replayed.
+    pub replayed: u64,
+}
+
+/// Where the controller's own SA stands (CT may start only from its converged end).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct ScrewApproachRun {
+    hole: i32,
+    /// The row said Inserted at least once in this run (it may be occluded by the tool later).
+    inserted_seen: bool,
+    converged: bool,
+}
+
+/// Where CT stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TighteningRun {
+    Idle,
+    Running(i32),
+    /// A halt or re-arm came in CT on this hole: only the retreat is left.
+    Interrupted(i32),
 }
 
 /// How a tick ended.
@@ -90,19 +126,6 @@ const LAG_TICKS: f64 = 3.0;
 /// Joint speed, as a fraction of its limit, under which a joint counts as standing still.
 const STILL_FRACTION: f64 = 1e-4;
 
-/// Why a re-arm request was refused (each is counted in [`CellController::refused_rearms`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RearmRefusal {
-    /// An input was unhealthy in the tick it arrived.
-    InputUnhealthy,
-    /// The arm had not come to rest yet.
-    Moving,
-    /// The request was older than its budget (a replayed or delayed one).
-    Old,
-    /// It names another halt reason than the one latched.
-    OtherLatch,
-}
-
 /// Tolerance on limit checks of the OTG's own output (rounding, not slack).
 const LIMIT_TOLERANCE: f64 = 1e-9;
 
@@ -114,16 +137,27 @@ pub struct CellController {
     latch: Option<HaltReason>,
     measured: Option<JointState>,
     rearms_seen: u64,
-    rejected_seen: u64,
+    seen: CriticalCounts,
+    /// The robot's fault-event count when it first applied our commands.
+    robot_faults_seen: Option<u32>,
     tightened_mask: u64,
     target_hole: i32,
     /// A step has produced a command (before that, only the measured state exists).
     commanded: bool,
-    /// Re-arm requests refused: an input unhealthy, the arm still moving, the request old or
-    /// naming another latch.
+    sa: Option<ScrewApproachRun>,
+    ct: TighteningRun,
+    /// The sample behind the last refused target (one count per refused sample).
+    last_refused_sample: Option<(Refusal, u64)>,
+    robot_status: u32,
+    /// Re-arm requests refused: an input unhealthy, the arm still moving, the request old,
+    /// replayed or naming another latch.
     pub refused_rearms: u64,
-    /// Why the last re-arm was refused.
-    pub last_refusal: Option<RearmRefusal>,
+    /// Replayed samples refused on critical inputs.
+    pub refused_replayed: u64,
+    /// SA and CT targets refused (counted per sample that asked for them).
+    pub refused_targets: u64,
+    /// Why the last refusal was made.
+    pub last_refusal: Refusal,
 }
 
 impl CellController {
@@ -136,12 +170,19 @@ impl CellController {
             latch: Some(HaltReason::AwaitingRearm),
             measured: None,
             rearms_seen: 0,
-            rejected_seen: 0,
+            seen: CriticalCounts::default(),
+            robot_faults_seen: None,
             tightened_mask: 0,
             target_hole: -1,
             commanded: false,
+            sa: None,
+            ct: TighteningRun::Idle,
+            last_refused_sample: None,
+            robot_status: 0,
             refused_rearms: 0,
-            last_refusal: None,
+            refused_replayed: 0,
+            refused_targets: 0,
+            last_refusal: Refusal::None,
         }
     }
 
@@ -200,17 +241,25 @@ impl CellController {
         if input.overrun {
             return Some(HaltReason::Overrun);
         }
-        let rejected = input.rejected_samples > self.rejected_seen;
-        self.rejected_seen = input.rejected_samples;
-        if rejected {
+        let (now, seen) = (input.critical, self.seen);
+        self.seen = now;
+        if now.replayed > seen.replayed && !self.controller.params().accept_replayed_input {
+            self.refused_replayed += now.replayed - seen.replayed;
+            self.last_refusal = Refusal::ReplayedSample;
+            return Some(HaltReason::ReplayedInput);
+        }
+        if now.rejected > seen.rejected {
             return Some(HaltReason::InvalidInput);
+        }
+        if now.restarts > seen.restarts {
+            return Some(HaltReason::PublisherRestarted);
         }
         let Some(state) = input.state.fresh() else {
             return Some(HaltReason::RobotStateStale);
         };
-        // The robot side stopped on its own: only a fault once it has applied our commands.
-        if state.status & robot_status::LINK_LOST != 0 && state.last_command_sequence != u64::MAX {
-            return Some(HaltReason::RobotLinkLost);
+        self.robot_status = state.status;
+        if let Some(reason) = self.robot_fault(state) {
+            return Some(reason);
         }
         if self.commanded && !self.tracking(state) {
             return Some(HaltReason::TrackingError);
@@ -225,6 +274,22 @@ impl CellController {
             Some(Mode::HandApproach) if !input.skeleton_fresh => Some(HaltReason::KinectStale),
             _ => None,
         }
+    }
+
+    /// A fault the robot side reports, once it has applied our commands (before that it
+    /// stands still on its own, waiting for the first one): a lost link, a clamped command
+    /// (a flag, or a fault event counted between two of our reads), or a stop of its own.
+    fn robot_fault(&mut self, state: &RobotState) -> Option<HaltReason> {
+        if state.last_command_sequence == u64::MAX {
+            return None;
+        }
+        let events_before = *self.robot_faults_seen.get_or_insert(state.fault_events);
+        self.robot_faults_seen = Some(state.fault_events);
+        if state.status & robot_status::LINK_LOST != 0 {
+            return Some(HaltReason::RobotLinkLost);
+        }
+        let flagged = state.status & (robot_status::LIMIT_VIOLATION | robot_status::SELF_STOPPED);
+        (flagged != 0 || state.fault_events != events_before).then_some(HaltReason::RobotFault)
     }
 
     /// Latches `reason` (the first one stays) and restarts the OTG where the stop must start.
@@ -286,23 +351,28 @@ impl CellController {
         let Some(latch) = self.latch.filter(|&l| l != HaltReason::Terminated) else {
             return;
         };
+        let replayed = |r: &RearmRequest| r.header.flags & header_flags::REPLAYED != 0;
         let refusal = match input.rearm {
-            Input::Fresh(r) if r.clears != latch as u32 => Some(RearmRefusal::OtherLatch),
-            Input::Fresh(_) if !healthy => Some(RearmRefusal::InputUnhealthy),
-            Input::Fresh(_) if !self.at_standstill(measured) => Some(RearmRefusal::Moving),
+            Input::Fresh(r) if replayed(r) => Some(Refusal::ReplayedSample),
+            Input::Fresh(r) if r.clears != latch as u32 => Some(Refusal::RearmOtherLatch),
+            Input::Fresh(_) if !healthy => Some(Refusal::RearmInputUnhealthy),
+            Input::Fresh(_) if !self.at_standstill(measured) => Some(Refusal::RearmMoving),
             Input::Fresh(_) => None,
-            Input::Stale(_) | Input::Missing => Some(RearmRefusal::Old),
+            Input::Stale(_) | Input::Missing => Some(Refusal::RearmOld),
         };
-        if refusal.is_none() {
-            self.latch = None;
-            self.controller.resync(&JointState {
-                q_dot: Default::default(),
-                q_ddot: Default::default(),
-                ..*measured
-            });
-        } else {
-            self.refused_rearms += 1;
-            self.last_refusal = refusal;
+        match refusal {
+            None => {
+                self.latch = None;
+                self.controller.resync(&JointState {
+                    q_dot: Default::default(),
+                    q_ddot: Default::default(),
+                    ..*measured
+                });
+            }
+            Some(r) => {
+                self.refused_rearms += 1;
+                self.last_refusal = r;
+            }
         }
     }
 
@@ -313,27 +383,105 @@ impl CellController {
         (0..7).all(|i| still(self.out.command.q_dot[i], i) && still(measured.q_dot[i], i))
     }
 
-    /// The task of the supervisor's mode, or the halt when latched or without a target.
+    /// The task of the supervisor's mode, or the halt when latched, without a target, or
+    /// with a target refused.
     fn task(&mut self, input: &CellInputs) -> TaskCommand {
         let mode = input.mode.fresh();
         self.target_hole = mode.map_or(-1, |m| m.target_hole);
-        if self.latch.is_some() {
-            return TaskCommand::Halt;
-        }
-        let Some(mode) = mode else {
+        let wanted = match (self.latch, mode) {
+            (None, Some(m)) => Mode::from_wire(m.mode),
+            _ => None,
+        };
+        let task = match (wanted, mode) {
+            (Some(Mode::HandApproach), Some(m)) => TaskCommand::HandApproach {
+                b_x_h: Vector3::from(m.hand_point),
+            },
+            (Some(Mode::ScrewApproach), Some(m)) => {
+                self.screw_approach(input.screws.fresh(), m.target_hole)
+            }
+            (Some(Mode::CollaborativeTightening), Some(m)) => self.tightening(m),
+            _ => TaskCommand::Halt,
+        };
+        self.note_task(task);
+        task
+    }
+
+    /// SA onto `hole` if its row passes every check of [`crate::target`]; else the halt.
+    fn screw_approach(&mut self, screws: Option<&ScrewTable>, hole: i32) -> TaskCommand {
+        let Some(table) = screws else {
             return TaskCommand::Halt;
         };
-        match Mode::from_wire(mode.mode) {
-            Some(Mode::HandApproach) => TaskCommand::HandApproach {
-                b_x_h: Vector3::from(mode.hand_point),
-            },
-            Some(Mode::ScrewApproach) => screw_position(input.screws.fresh(), mode.target_hole)
-                .map_or(TaskCommand::Halt, |b_x_s| TaskCommand::ScrewApproach {
-                    b_x_s,
-                }),
-            Some(Mode::CollaborativeTightening) => TaskCommand::Tighten,
-            _ => TaskCommand::Halt,
+        let Some(row) = table.holes[..table.hole_count as usize]
+            .iter()
+            .find(|h| h.id as i32 == hole)
+        else {
+            // Not in the table (yet): perception, not a refusal.
+            return TaskCommand::Halt;
+        };
+        let run = self
+            .sa
+            .filter(|r| r.hole == hole)
+            .unwrap_or(ScrewApproachRun {
+                hole,
+                inserted_seen: false,
+                converged: false,
+            });
+        let b_x_s = Vector3::from(row.base_position);
+        let verdict = match holds_untightened_screw(row, self.tightened_mask, run.inserted_seen) {
+            true => self.controller.params().target.check(&b_x_s),
+            false => Err(Refusal::TargetNotAScrew),
+        };
+        if let Err(refusal) = verdict {
+            self.refuse_target(refusal, table.header.sequence);
+            return TaskCommand::Halt;
         }
+        self.sa = Some(ScrewApproachRun {
+            inserted_seen: run.inserted_seen || row.state == HoleState::Inserted as u32,
+            ..run
+        });
+        TaskCommand::ScrewApproach { b_x_s }
+    }
+
+    /// CT on the mode's hole: continues a running one, only retreats from an interrupted
+    /// one, and starts only right after the controller's own converged SA on that hole.
+    fn tightening(&mut self, mode: &SupervisorMode) -> TaskCommand {
+        let hole = mode.target_hole;
+        match self.ct {
+            TighteningRun::Running(h) if h == hole => TaskCommand::Tighten,
+            TighteningRun::Interrupted(h) if h == hole => TaskCommand::Retreat,
+            _ if self.sa.is_some_and(|r| r.hole == hole && r.converged) => {
+                self.ct = TighteningRun::Running(hole);
+                TaskCommand::Tighten
+            }
+            _ => {
+                self.refuse_target(Refusal::TighteningWithoutApproach, mode.header.sequence);
+                TaskCommand::Halt
+            }
+        }
+    }
+
+    /// Counts a refused target once per sample that asked for it.
+    fn refuse_target(&mut self, refusal: Refusal, sample: u64) {
+        if self.last_refused_sample != Some((refusal, sample)) {
+            self.refused_targets += 1;
+            self.last_refused_sample = Some((refusal, sample));
+        }
+        self.last_refusal = refusal;
+    }
+
+    /// Keeps the SA and CT runs in step with the task chosen: anything but SA ends the SA run
+    /// (CT starts from it in the same tick); anything but CT interrupts a running CT; HA and
+    /// SA forget an interrupted one (a new SA re-anchors CT).
+    fn note_task(&mut self, task: TaskCommand) {
+        if !matches!(task, TaskCommand::ScrewApproach { .. }) {
+            self.sa = None;
+        }
+        self.ct = match (task, self.ct) {
+            (TaskCommand::Tighten | TaskCommand::Retreat, ct) => ct,
+            (TaskCommand::Halt, TighteningRun::Running(h)) => TighteningRun::Interrupted(h),
+            (TaskCommand::Halt, ct) => ct,
+            _ => TighteningRun::Idle,
+        };
     }
 
     fn after_step(
@@ -351,12 +499,19 @@ impl CellController {
                 self.trip(HaltReason::InvalidInput, measured, measured_fresh)
             }
             StepStatus::Fault(_) => self.trip(HaltReason::OtgError, measured, measured_fresh),
-            StepStatus::TighteningDone
-                if task == TaskCommand::Tighten && (0..64).contains(&self.target_hole) =>
-            {
+            StepStatus::TighteningDone if (0..64).contains(&self.target_hole) => {
                 self.tightened_mask |= 1u64 << self.target_hole;
             }
             _ => {}
+        }
+        // The supervisor's handover criterion, met by this controller's own SA (a tick that
+        // ran the task: a stop reports no error).
+        let ran = matches!(step, StepStatus::Moving | StepStatus::Converged);
+        let sa_done = ran && self.out.error_norm < self.controller.params().sa_done;
+        if let (TaskCommand::ScrewApproach { .. }, Some(run), true) =
+            (task, self.sa.as_mut(), sa_done && self.latch.is_none())
+        {
+            run.converged = true;
         }
         if !within_limits(&self.out.command, &self.controller.params().robot.limits) {
             self.trip(HaltReason::LimitViolation, measured, measured_fresh);
@@ -387,6 +542,11 @@ impl CellController {
         status.q_dot = c.q_dot.into();
         status.ct_progress = self.out.progress.clamp(0.0, 1.0);
         status.tightened_mask = self.tightened_mask;
+        status.refused_rearms = self.refused_rearms;
+        status.refused_replayed = self.refused_replayed;
+        status.refused_targets = self.refused_targets;
+        status.last_refusal = self.last_refusal as u32;
+        status.robot_status = self.robot_status;
     }
 }
 
@@ -398,20 +558,12 @@ fn measured_state(s: &RobotState) -> JointState {
     }
 }
 
-fn screw_position(screws: Option<&ScrewTable>, hole: i32) -> Option<Vector3<f64>> {
-    let t = screws?;
-    let row = t.holes[..t.hole_count as usize]
-        .iter()
-        .find(|h| h.id as i32 == hole)?;
-    Some(Vector3::from(row.base_position))
-}
-
 fn mode_of(task: TaskCommand) -> Mode {
     match task {
         TaskCommand::Halt => Mode::Halt,
         TaskCommand::HandApproach { .. } => Mode::HandApproach,
         TaskCommand::ScrewApproach { .. } => Mode::ScrewApproach,
-        TaskCommand::Tighten => Mode::CollaborativeTightening,
+        TaskCommand::Tighten | TaskCommand::Retreat => Mode::CollaborativeTightening,
     }
 }
 
@@ -430,12 +582,13 @@ pub fn within_limits(c: &JointState, l: &shared_types::robot::JointLimits) -> bo
 mod tests {
     use super::*;
     use bytemuck::Zeroable;
+    use shared_types::samples::Hole;
 
     struct World {
         state: RobotState,
         mode: SupervisorMode,
         screws: ScrewTable,
-        rejected: u64,
+        critical: CriticalCounts,
         rearms: u64,
         rearm: RearmRequest,
     }
@@ -453,7 +606,7 @@ mod tests {
             state,
             mode,
             screws: ScrewTable::zeroed(),
-            rejected: 0,
+            critical: CriticalCounts::default(),
             rearms: 0,
             rearm: {
                 let mut r = RearmRequest::zeroed();
@@ -469,7 +622,7 @@ mod tests {
             mode: Input::Fresh(&w.mode),
             screws: Input::Fresh(&w.screws),
             skeleton_fresh: true,
-            rejected_samples: w.rejected,
+            critical: w.critical,
             rearm_requests: w.rearms,
             rearm: Input::Fresh(&w.rearm),
             terminate: false,
@@ -594,7 +747,7 @@ mod tests {
         type MakeFault = fn(&mut World) -> HaltReason;
         let cases: [(&str, MakeFault); 4] = [
             ("invalid sample", |w| {
-                w.rejected += 1;
+                w.critical.rejected += 1;
                 HaltReason::InvalidInput
             }),
             ("link lost", |w| {
@@ -718,7 +871,7 @@ mod tests {
         let (cmd, st) = tick(&mut c, &inputs(&w));
         follow(&mut w, &cmd);
         assert_eq!(st.halt_latched, 1);
-        assert_eq!(c.last_refusal, Some(RearmRefusal::Moving));
+        assert_eq!(c.last_refusal, Refusal::RearmMoving);
         run(&mut c, &mut w, 3000);
         // At rest now. A request that names another latch (an old or a recorded one): refused.
         w.rearm.fill(HaltReason::AwaitingRearm);
@@ -726,7 +879,7 @@ mod tests {
         let (_, st) = tick(&mut c, &inputs(&w));
         assert_eq!(
             (st.halt_latched, c.last_refusal),
-            (1, Some(RearmRefusal::OtherLatch))
+            (1, Refusal::RearmOtherLatch)
         );
         // One past its age budget: refused.
         w.rearm.fill(HaltReason::KinectStale);
@@ -736,10 +889,7 @@ mod tests {
             ..inputs(&w)
         };
         let (_, st) = tick(&mut c, &old);
-        assert_eq!(
-            (st.halt_latched, c.last_refusal),
-            (1, Some(RearmRefusal::Old))
-        );
+        assert_eq!((st.halt_latched, c.last_refusal), (1, Refusal::RearmOld));
         assert_eq!(c.refused_rearms, 3);
         // Fresh, naming the latch, at rest, inputs healthy: honoured.
         w.rearms += 1;
@@ -759,6 +909,227 @@ mod tests {
         w.rearms += 1;
         let (_, st) = tick(&mut c, &inputs(&w));
         assert_eq!(st.halt_latched, 1, "no re-arm after SIGTERM");
+    }
+
+    #[test]
+    fn every_robot_side_fault_latches_once_the_robot_follows_us() {
+        type MakeFault = fn(&mut RobotState);
+        let cases: [(&str, MakeFault); 3] = [
+            ("limit violation flagged", |s| {
+                s.status = robot_status::LIMIT_VIOLATION
+            }),
+            ("stopped by itself", |s| {
+                s.status = robot_status::SELF_STOPPED
+            }),
+            ("a fault event between two reads", |s| s.fault_events += 1),
+        ];
+        for (what, make) in cases {
+            let (mut c, mut w) = armed();
+            run(&mut c, &mut w, 50);
+            w.state.last_command_sequence = 50;
+            run(&mut c, &mut w, 1);
+            assert_eq!(c.latch(), None, "{what}: healthy before");
+            make(&mut w.state);
+            let (_, st) = tick(&mut c, &inputs(&w));
+            assert_eq!(
+                st.halt_reason,
+                HaltReason::RobotFault as u32,
+                "{what}: latched"
+            );
+            assert_eq!(st.robot_status, w.state.status, "{what}: status shown");
+        }
+        // Before it applied a command, the robot stands still on its own: no fault.
+        let mut c = CellController::new(ControllerParams::default());
+        let mut w = world();
+        w.state.status = robot_status::SELF_STOPPED;
+        w.rearms = 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(
+            st.halt_latched, 0,
+            "re-armed while waiting for our commands"
+        );
+    }
+
+    #[test]
+    fn a_restarted_or_second_publisher_on_any_critical_stream_latches() {
+        let (mut c, mut w) = armed();
+        run(&mut c, &mut w, 10);
+        w.critical.restarts += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_reason, HaltReason::PublisherRestarted as u32);
+        // Re-armed at rest, the restarted source is adopted; a second publisher latches again.
+        run(&mut c, &mut w, 3000);
+        w.rearm.fill(HaltReason::PublisherRestarted);
+        w.rearms += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_latched, 0, "re-armed");
+        w.critical.rejected += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_reason, HaltReason::InvalidInput as u32);
+    }
+
+    #[test]
+    fn replayed_input_latches_and_is_counted_unless_the_cell_was_started_for_replay() {
+        let (mut c, mut w) = armed();
+        run(&mut c, &mut w, 10);
+        w.critical.replayed += 3;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_reason, HaltReason::ReplayedInput as u32);
+        assert_eq!(st.refused_replayed, 3);
+        assert_eq!(st.last_refusal, Refusal::ReplayedSample as u32);
+        // A replayed re-arm is refused too, however fresh and well-named.
+        run(&mut c, &mut w, 3000);
+        w.rearm.fill(HaltReason::ReplayedInput);
+        w.rearm.header.flags = header_flags::REPLAYED;
+        w.rearms += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(
+            (st.halt_latched, st.refused_rearms),
+            (1, 1),
+            "replayed re-arm"
+        );
+        // Started for replay: replayed samples drive the cell.
+        let mut c = CellController::new(ControllerParams {
+            accept_replayed_input: true,
+            ..ControllerParams::default()
+        });
+        let mut w = world();
+        w.rearms = 1;
+        w.critical.replayed = 5;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!((st.halt_latched, st.refused_replayed), (0, 0));
+    }
+
+    /// A cell in SA on hole 2: the screw on the flank where the camera looks at the bench
+    /// pose, 4 cm to the side.
+    fn in_sa() -> (CellController, World) {
+        let (mut c, mut w) = armed();
+        let p = ControllerParams::default();
+        let camera = p.robot.camera_pose(&nalgebra::SVector::from(w.state.q));
+        let axis = camera.rotation * Vector3::z();
+        let origin = camera.translation.vector;
+        let t = (p.target.flank_y - origin.y) / axis.y;
+        let b_x_s = origin + axis * t + Vector3::new(0.04, 0.0, 0.0);
+        w.screws.hole_count = 1;
+        w.screws.holes[0].id = 2;
+        w.screws.holes[0].state = HoleState::Inserted as u32;
+        w.screws.holes[0].base_position = b_x_s.into();
+        w.mode.mode = Mode::ScrewApproach as u32;
+        w.mode.target_hole = 2;
+        let (cmd, st) = tick(&mut c, &inputs(&w));
+        follow(&mut w, &cmd);
+        assert_eq!(st.mode, Mode::ScrewApproach as u32, "SA runs");
+        (c, w)
+    }
+
+    #[test]
+    fn an_sa_target_off_the_flank_out_of_reach_or_not_a_screw_halts_and_is_counted() {
+        type Spoil = fn(&mut Hole);
+        let cases: [(Spoil, Refusal); 4] = [
+            (|h| h.base_position[1] += 0.05, Refusal::TargetOffFlank),
+            (|h| h.base_position[2] += 2.0, Refusal::TargetOutOfReach),
+            (
+                |h| h.state = HoleState::Empty as u32,
+                Refusal::TargetNotAScrew,
+            ),
+            (
+                |h| h.state = HoleState::Tightened as u32,
+                Refusal::TargetNotAScrew,
+            ),
+        ];
+        for (spoil, refusal) in cases {
+            let (mut c, mut w) = in_sa();
+            run(&mut c, &mut w, 100);
+            spoil(&mut w.screws.holes[0]);
+            w.screws.header.sequence += 1;
+            let (_, st) = tick(&mut c, &inputs(&w));
+            assert_eq!(
+                (st.mode, st.halt_latched),
+                (Mode::Halt as u32, 0),
+                "{refusal:?}: halting, no fault"
+            );
+            assert_eq!(st.last_refusal, refusal as u32);
+            // One count per sample, not per tick.
+            let (_, st) = tick(&mut c, &inputs(&w));
+            assert_eq!(st.refused_targets, 1, "{refusal:?}");
+        }
+        // Hidden by the tool after it was seen inserted: still the target.
+        let (mut c, mut w) = in_sa();
+        w.screws.holes[0].state = HoleState::Occluded as u32;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.mode, Mode::ScrewApproach as u32);
+    }
+
+    /// Runs SA until it converges and the supervisor says CT.
+    fn converged_then_ct(c: &mut CellController, w: &mut World) {
+        for _ in 0..20_000 {
+            let (cmd, st) = tick(c, &inputs(w));
+            follow(w, &cmd);
+            let e: f64 = st.task_error.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if st.mode == Mode::ScrewApproach as u32 && e < 1e-3 {
+                w.mode.mode = Mode::CollaborativeTightening as u32;
+                return;
+            }
+        }
+        panic!("SA did not converge");
+    }
+
+    #[test]
+    fn ct_starts_only_after_the_controllers_own_converged_sa_and_only_retreats_after_a_halt() {
+        // CT asked for straight away: refused, halting.
+        let (mut c, mut w) = armed();
+        w.mode.mode = Mode::CollaborativeTightening as u32;
+        w.mode.target_hole = 2;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.mode, Mode::Halt as u32);
+        assert_eq!(st.last_refusal, Refusal::TighteningWithoutApproach as u32);
+        // After a converged SA on that hole: CT runs.
+        let (mut c, mut w) = in_sa();
+        converged_then_ct(&mut c, &mut w);
+        let p = ControllerParams::default();
+        let flank_distance = |w: &World| {
+            let flange = p.robot.flange_pose(&nalgebra::SVector::from(w.state.q));
+            (flange.translation.vector.y - p.target.flank_y).abs()
+        };
+        run(&mut c, &mut w, 200);
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.mode, Mode::CollaborativeTightening as u32);
+        assert!(st.ct_progress > 0.0, "approaching the screw");
+        // A fault mid-approach, then a re-arm at rest, the supervisor still in CT.
+        let (cmd, _) = tick(
+            &mut c,
+            &CellInputs {
+                skeleton_fresh: true,
+                terminate: false,
+                critical: CriticalCounts {
+                    rejected: 1,
+                    ..w.critical
+                },
+                ..inputs(&w)
+            },
+        );
+        w.critical.rejected = 1;
+        follow(&mut w, &cmd);
+        run(&mut c, &mut w, 3000);
+        let halted_at = flank_distance(&w);
+        w.rearm.fill(HaltReason::InvalidInput);
+        w.rearms += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_latched, 0, "re-armed");
+        // Only the retreat: the flange never comes nearer the flank than where it halted.
+        let mut nearest = halted_at;
+        for _ in 0..6000 {
+            let (cmd, st) = tick(&mut c, &inputs(&w));
+            assert_eq!(st.mode, Mode::CollaborativeTightening as u32);
+            follow(&mut w, &cmd);
+            nearest = nearest.min(flank_distance(&w));
+        }
+        assert!(
+            nearest >= halted_at - 1e-6,
+            "approached again: {nearest} < {halted_at}"
+        );
+        assert!(flank_distance(&w) > halted_at + 0.01, "retreated");
+        assert_eq!(c.tightened_mask, 0, "an abandoned screw is not tightened");
     }
 
     #[test]

@@ -33,6 +33,9 @@ pub enum TaskCommand {
     },
     /// Collaborative tightening from the pose held when this command first arrives (`E,sa`).
     Tighten,
+    /// The retreat of an interrupted tightening (after a halt or a re-arm in CT): back along
+    /// the tool axis, never towards the screw.
+    Retreat,
 }
 
 /// The input of one tick.
@@ -107,6 +110,8 @@ pub enum StepStatus {
     Converged,
     /// Tightening finished: retreated and done.
     TighteningDone,
+    /// An interrupted tightening has retreated; the screw was not tightened.
+    Retreated,
     /// Halting: still braking.
     Stopping,
     /// Halting: at standstill.
@@ -186,7 +191,9 @@ impl Controller {
                     .map(Some)
                     .map_err(|_| StepError::ScrewTooNear)
             }
-            TaskCommand::Tighten => Ok(self.tightening.map(|ct| pose_task(frames, &ct.target()))),
+            TaskCommand::Tighten | TaskCommand::Retreat => {
+                Ok(self.tightening.map(|ct| pose_task(frames, &ct.target())))
+            }
         }
     }
 
@@ -205,32 +212,53 @@ impl Controller {
         Ok(())
     }
 
-    /// Starts tightening at `E,sa` on the first Tighten tick, advances it after, forgets it otherwise.
+    /// Starts tightening at `E,sa` on the first Tighten tick and advances it after; turns it
+    /// into its retreat on Retreat; keeps it through a halt (so a retreat after it knows where
+    /// to go); forgets it on HA and SA.
     fn follow_tightening(
         &mut self,
         command: &TaskCommand,
         frames: &LinkFrames,
         out: &mut StepOutput,
     ) {
-        if *command != TaskCommand::Tighten {
-            self.tightening = None;
-            (out.tightening, out.progress) = (None, 0.0);
-            return;
-        }
         let flange = frames.flange();
-        let ct = self
-            .tightening
-            .get_or_insert_with(|| Tightening::start(&flange, &self.params.tightening));
+        let params = &self.params.tightening;
+        let ct = match command {
+            TaskCommand::Tighten => self
+                .tightening
+                .get_or_insert_with(|| Tightening::start(&flange, params)),
+            TaskCommand::Retreat => {
+                let ct = self
+                    .tightening
+                    .get_or_insert_with(|| Tightening::retreat_from(&flange, params));
+                ct.abandon();
+                ct
+            }
+            TaskCommand::Halt => {
+                (out.tightening, out.progress) = (None, 0.0);
+                return;
+            }
+            TaskCommand::HandApproach { .. } | TaskCommand::ScrewApproach { .. } => {
+                self.tightening = None;
+                (out.tightening, out.progress) = (None, 0.0);
+                return;
+            }
+        };
         ct.advance(&flange);
         (out.tightening, out.progress) = (Some(ct.phase()), ct.progress(&flange));
     }
 
     fn status(&self, command: &TaskCommand, out: &StepOutput) -> StepStatus {
         match command {
-            TaskCommand::Tighten if out.tightening == Some(TighteningPhase::Done) => {
-                StepStatus::TighteningDone
+            TaskCommand::Tighten | TaskCommand::Retreat
+                if out.tightening == Some(TighteningPhase::Done) =>
+            {
+                match self.tightening.is_some_and(|ct| ct.dwelt()) {
+                    true => StepStatus::TighteningDone,
+                    false => StepStatus::Retreated,
+                }
             }
-            TaskCommand::Tighten => StepStatus::Moving,
+            TaskCommand::Tighten | TaskCommand::Retreat => StepStatus::Moving,
             _ if out.error_norm < self.params.converged => StepStatus::Converged,
             _ => StepStatus::Moving,
         }

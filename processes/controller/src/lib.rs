@@ -33,6 +33,7 @@ pub mod params;
 pub mod rt_loop;
 pub mod screw_approach;
 pub mod se3;
+pub mod target;
 pub mod task;
 pub mod tightening;
 pub mod velocity_limits;

@@ -19,7 +19,7 @@ use cell_runtime::{
 };
 use clap::Parser;
 use shared_types::config::CellConfig;
-use shared_types::samples::HaltReason;
+use shared_types::samples::{HaltReason, Refusal};
 use shared_types::streams;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering::Relaxed};
 use std::sync::Arc;
@@ -43,6 +43,9 @@ const STOP_DEADLINE: Duration = Duration::from_secs(5);
 struct Shared {
     ticks: AtomicU64,
     latch: AtomicU32,
+    /// Refused re-arms, replayed samples and targets so far, and the last refusal.
+    refused: [AtomicU64; 3],
+    last_refusal: AtomicU32,
     done: AtomicBool,
     /// The time of the newest outputs the publishing thread has sent.
     published_ns: AtomicU64,
@@ -120,7 +123,7 @@ fn publishing_thread(
 fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         let interval = cell_runtime::notify::watchdog_interval().map(|w| w / 2);
-        let (mut ticks, mut latch) = (0, u32::MAX);
+        let (mut ticks, mut latch, mut refused) = (0, u32::MAX, [0u64; 3]);
         while !shared.done.load(Relaxed) {
             std::thread::sleep(
                 interval
@@ -138,6 +141,18 @@ fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
                 tracing::warn!(
                     "halt latch: {:?}",
                     HaltReason::from_wire(l).unwrap_or(HaltReason::None)
+                );
+            }
+            let now_refused = shared.refused.each_ref().map(|a| a.load(Relaxed));
+            if now_refused != refused {
+                refused = now_refused;
+                let last = Refusal::from_wire(shared.last_refusal.load(Relaxed));
+                tracing::warn!(
+                    "refused: {:?} (so far: {} re-arms, {} replayed samples, {} targets)",
+                    last.unwrap_or(Refusal::None),
+                    refused[0],
+                    refused[1],
+                    refused[2]
                 );
             }
         }
@@ -219,6 +234,15 @@ fn run(args: Args) -> Result<()> {
         shared
             .latch
             .store(cell.latch().map_or(0, |r| r as u32), Relaxed);
+        let refused = [
+            cell.refused_rearms,
+            cell.refused_replayed,
+            cell.refused_targets,
+        ];
+        for (a, n) in shared.refused.iter().zip(refused) {
+            a.store(n, Relaxed);
+        }
+        shared.last_refusal.store(cell.last_refusal as u32, Relaxed);
         if terminate {
             let deadline = *stop_by.get_or_insert(now + STOP_DEADLINE.as_nanos() as u64);
             let at_rest = matches!(

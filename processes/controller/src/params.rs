@@ -4,6 +4,7 @@ use crate::damped::DampingParams;
 use crate::hand_approach::{flank_facing_rotation, HandApproachParams};
 use crate::law::Gains;
 use crate::screw_approach::ScrewApproachParams;
+use crate::target::TargetBounds;
 use crate::tightening::TighteningParams;
 use nalgebra::Rotation3;
 use shared_types::robot::Lwr4;
@@ -31,9 +32,16 @@ pub struct ControllerParams {
     pub tightening: TighteningParams,
     /// Task-error norm under which HA and SA report convergence.
     pub converged: f64,
+    /// SA error norm at which the supervisor hands over to CT (`supervisor.sa_done_error`):
+    /// the controller starts CT only after its own SA got there.
+    pub sa_done: f64,
     /// The robot/state staleness budget [s]: how old a measurement may be, and so how far
     /// behind the commands a robot that follows them may appear.
     pub state_budget: f64,
+    /// What an SA target must be (flank plane, reach).
+    pub target: TargetBounds,
+    /// The cell was started for replay: samples flagged replayed are taken as input.
+    pub accept_replayed_input: bool,
 }
 
 impl Default for ControllerParams {
@@ -49,7 +57,10 @@ impl Default for ControllerParams {
             screw: ScrewApproachParams::default(),
             tightening: TighteningParams::default(),
             converged: 1e-3,
+            sa_done: 2e-3,
             state_budget: 0.04,
+            target: TargetBounds::new(-0.6, 0.008, 0.16, &flank_facing_rotation()),
+            accept_replayed_input: false,
         }
     }
 }
@@ -68,6 +79,7 @@ impl ControllerParams {
         };
         let s = &config.supervisor;
         let t = &config.tightening;
+        let b_r_e_star = facing_the_flank(config.flank.distance_m);
         ControllerParams {
             robot,
             period: 1.0 / c.rate_hz,
@@ -81,7 +93,7 @@ impl ControllerParams {
                 ..defaults.damping
             },
             velocity_fraction: c.velocity_fraction,
-            b_r_e_star: facing_the_flank(config.flank.distance_m),
+            b_r_e_star,
             hand: HandApproachParams {
                 c_x_h_star: Vector3::from(c.hand_in_camera),
                 workspace: crate::hand_approach::HandWorkspace {
@@ -100,9 +112,17 @@ impl ControllerParams {
                 reached: t.reached_error,
             },
             converged: c.converged_error,
+            sa_done: s.sa_done_error,
             state_budget: config
                 .staleness_budget_ns(shared_types::streams::ROBOT_STATE.spec)
                 .map_or(defaults.state_budget, |ns| ns as f64 / 1e9),
+            target: TargetBounds::new(
+                config.flank.distance_m,
+                config.vision.hole_diameter_m,
+                c.screw_standoff_m,
+                &b_r_e_star,
+            ),
+            accept_replayed_input: c.accept_replayed_input,
         }
     }
 }

@@ -7,7 +7,7 @@
 //! ports. Reading (`Latest::poll`) does not allocate and stays on the RT thread. Nothing on the
 //! RT side allocates, locks, logs or blocks.
 
-use crate::cell::{CellController, CellInputs, Input, TickOutcome};
+use crate::cell::{CellController, CellInputs, CriticalCounts, Input, TickOutcome};
 use cell_runtime::clock::Tick;
 use cell_runtime::ports::{Freshness, Latest, PublishError, Publisher};
 use cell_runtime::rt::LatencyHistogram;
@@ -126,11 +126,23 @@ fn input<T: Payload>(reader: &Latest<T>, freshness: Freshness, now_ns: u64) -> I
     }
 }
 
-/// Samples a critical input rejected, plus changes of its publisher: a stream of the cell has
-/// one publisher, so a second one (or a restarted one) is a fault too.
-fn rejected<T: Payload>(reader: &Latest<T>) -> u64 {
+/// Adds what `reader` counted to `counts`.
+fn count<T: Payload>(counts: &mut CriticalCounts, reader: &Latest<T>) {
     let c = reader.counters();
-    c.invalid + c.out_of_order + c.publisher_changes
+    counts.rejected += c.invalid + c.out_of_order + c.publisher_changes;
+    counts.restarts += c.publisher_restarts;
+    counts.replayed += c.replayed;
+}
+
+/// The counts of every critical input: robot/state, supervisor/mode, vision/screws and
+/// kinect/skeleton.
+fn critical_counts(ports: &InputPorts) -> CriticalCounts {
+    let mut counts = CriticalCounts::default();
+    count(&mut counts, &ports.state);
+    count(&mut counts, &ports.mode);
+    count(&mut counts, &ports.screws);
+    count(&mut counts, &ports.skeleton);
+    counts
 }
 
 /// What the loop knows of a tick before it reads any input.
@@ -164,14 +176,14 @@ pub fn run_tick(
     let screws = ports.screws.poll(now_ns);
     // Counted after this tick's reads: a sample that trips a fault latches in the tick it
     // arrived in, so it never drives a task unopposed.
-    let rejected_samples = rejected(&ports.state) + rejected(&ports.mode) + rejected(&ports.screws);
+    let critical = critical_counts(ports);
     let rearm_requests = ports.rearm.counters().received;
     let inputs = CellInputs {
         state: input(&ports.state, state, now_ns),
         mode: input(&ports.mode, mode, now_ns),
         screws: input(&ports.screws, screws, now_ns),
         skeleton_fresh,
-        rejected_samples,
+        critical,
         rearm_requests,
         rearm: input(&ports.rearm, rearm, now_ns),
         terminate,

@@ -57,6 +57,8 @@ pub struct Tightening {
     params: TighteningParams,
     phase: TighteningPhase,
     dwell_left: u32,
+    /// The dwell ran to its end: the screw was touched or tightened.
+    dwelt: bool,
 }
 
 impl Tightening {
@@ -70,7 +72,30 @@ impl Tightening {
             params: *params,
             phase: TighteningPhase::Approach,
             dwell_left: params.dwell_ticks,
+            dwelt: false,
         }
+    }
+
+    /// A retreat only, from the flange pose `b_t_e` back along the tool axis, for a
+    /// tightening whose anchor `E,sa` was lost (the controller restarted mid-CT).
+    pub fn retreat_from(b_t_e: &Pose, params: &TighteningParams) -> Self {
+        let mut ct = Self::start(b_t_e, params);
+        ct.retreated = b_t_e * Translation3::new(0.0, 0.0, -params.retreat);
+        ct.phase = TighteningPhase::Retreat;
+        ct
+    }
+
+    /// Gives the screw up after an interruption: straight to the retreat (to the pose planned
+    /// at the start, back along the tool axis), never approaching again.
+    pub fn abandon(&mut self) {
+        if self.phase != TighteningPhase::Done {
+            self.phase = TighteningPhase::Retreat;
+        }
+    }
+
+    /// Whether the dwell on the screw ran to its end.
+    pub fn dwelt(&self) -> bool {
+        self.dwelt
     }
 
     /// The current phase.
@@ -91,7 +116,10 @@ impl Tightening {
         let reached = pose_error(b_t_e, &self.target()).norm() < self.params.reached;
         self.phase = match self.phase {
             TighteningPhase::Approach if reached => TighteningPhase::Dwell,
-            TighteningPhase::Dwell if self.dwell_left == 0 => TighteningPhase::Retreat,
+            TighteningPhase::Dwell if self.dwell_left == 0 => {
+                self.dwelt = true;
+                TighteningPhase::Retreat
+            }
             TighteningPhase::Dwell => {
                 self.dwell_left -= 1;
                 TighteningPhase::Dwell
@@ -151,5 +179,27 @@ mod tests {
         assert!((ct.progress(&halfway) - 0.75).abs() < 1e-12);
         assert_eq!(ct.advance(&ct.target()), Done);
         assert_eq!(ct.progress(&sa), 1.0);
+        assert!(ct.dwelt());
+    }
+
+    #[test]
+    fn an_abandoned_tightening_only_retreats() {
+        let sa = Pose::from_parts(Translation3::new(0.1, -0.5, 0.6), flank_facing_rotation());
+        let params = TighteningParams::default();
+        let mut ct = Tightening::start(&sa, &params);
+        let halfway = ct.target() * Translation3::new(0.0, 0.0, -0.03);
+        ct.advance(&halfway);
+        ct.abandon();
+        assert_eq!(ct.phase(), TighteningPhase::Retreat);
+        // The retreat target lies back along the tool axis, not on the screw.
+        let back = ct.target().translation.vector - halfway.translation.vector;
+        let axis = halfway.rotation * Vector3::z();
+        assert!(back.dot(&axis) < 0.0, "backs off: {back:?}");
+        assert_eq!(ct.advance(&ct.target()), TighteningPhase::Done);
+        assert!(!ct.dwelt(), "the screw was never reached");
+        // Without its anchor: a retreat from where the flange is.
+        let lost = Tightening::retreat_from(&halfway, &params);
+        let back = lost.target().translation.vector - halfway.translation.vector;
+        assert!((back + axis * params.retreat).norm() < 1e-12);
     }
 }

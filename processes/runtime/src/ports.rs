@@ -16,7 +16,7 @@ use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use shared_types::samples::Payload;
+use shared_types::samples::{header_flags, Payload};
 use shared_types::streams::{Stream, StreamSpec};
 use shared_types::validate::SampleError;
 use std::time::Duration;
@@ -137,6 +137,7 @@ impl CellNode {
             publisher,
             notifier,
             sequence: 0,
+            flags: 0,
             stream_index: crate::sim_clock::stream_index(spec).unwrap_or(usize::MAX),
         })
     }
@@ -215,6 +216,8 @@ pub struct Publisher<T: Payload> {
     publisher: IoxPublisher<ipc::Service, T, ()>,
     notifier: Option<Notifier<ipc::Service>>,
     sequence: u64,
+    /// [`header_flags`] set on every sample (`cell replay` sets REPLAYED).
+    flags: u32,
     /// The stream's row in the table, for the simulated clock's wake-ups.
     stream_index: usize,
 }
@@ -230,15 +233,33 @@ impl<T: Payload> Publisher<T> {
         self.sequence
     }
 
+    /// Marks every sample this publisher sends as replayed ([`header_flags::REPLAYED`]):
+    /// `cell replay`'s publishers, so no consumer can take recorded data for live data.
+    pub fn mark_replayed(&mut self) {
+        self.flags |= header_flags::REPLAYED;
+    }
+
     /// Loans a slot, lets `fill` write the payload in place, validates it, stamps the header
-    /// (sequence, `source_time_ns`, publish time) and sends it. Returns the sequence sent.
-    /// `fill` sees the slot's previous contents: write every field that matters.
+    /// (sequence, `source_time_ns`, publish time, flags) and sends it. Returns the sequence
+    /// sent. `fill` sees the slot's previous contents: write every field that matters.
     pub fn publish(
         &mut self,
         source_time_ns: u64,
         fill: impl FnOnce(&mut T),
     ) -> Result<u64, PublishError> {
-        self.send(source_time_ns, fill, SendMode::Checked)
+        self.send(source_time_ns, 0, fill, SendMode::Checked)
+    }
+
+    /// As [`Publisher::publish`], for a sample computed from inputs whose header flags were
+    /// `inherited`: a result of replayed data is replayed data too.
+    pub fn publish_derived(
+        &mut self,
+        source_time_ns: u64,
+        inherited: u32,
+        fill: impl FnOnce(&mut T),
+    ) -> Result<u64, PublishError> {
+        let inherited = inherited & header_flags::ALL;
+        self.send(source_time_ns, inherited, fill, SendMode::Checked)
     }
 
     /// As [`Publisher::publish`], but sends even an invalid sample. For fault injection only
@@ -248,18 +269,19 @@ impl<T: Payload> Publisher<T> {
         source_time_ns: u64,
         fill: impl FnOnce(&mut T),
     ) -> Result<u64, PublishError> {
-        self.send(source_time_ns, fill, SendMode::Unchecked)
+        self.send(source_time_ns, 0, fill, SendMode::Unchecked)
     }
 
     /// Sends exactly what `fill` writes, header included: no stamping, no validation. For
     /// fault injection only (`cell chaos` replays a frozen header with it).
     pub fn publish_as_is(&mut self, fill: impl FnOnce(&mut T)) -> Result<u64, PublishError> {
-        self.send(0, fill, SendMode::AsIs)
+        self.send(0, 0, fill, SendMode::AsIs)
     }
 
     fn send(
         &mut self,
         source_time_ns: u64,
+        inherited: u32,
         fill: impl FnOnce(&mut T),
         how: SendMode,
     ) -> Result<u64, PublishError> {
@@ -280,6 +302,8 @@ impl<T: Payload> Publisher<T> {
                 sequence,
                 source_time_ns: source_time_ns.min(publish_time_ns),
                 publish_time_ns,
+                flags: self.flags | inherited,
+                reserved: 0,
             };
         }
         if how == SendMode::Checked {
@@ -300,6 +324,34 @@ impl<T: Payload> Publisher<T> {
     }
 }
 
+/// The header flags a process's outputs inherit from its inputs. Once a replayed sample has
+/// entered a process's state (a tracker, a state machine), everything it computes later
+/// carries it too, so the mark stays until the process restarts.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Inherited {
+    flags: u32,
+}
+
+impl Inherited {
+    /// Takes in the flags of an input of `stream` read by `process`; warns once when a
+    /// replayed sample first enters.
+    pub fn see(&mut self, process: &str, stream: &str, flags: u32) {
+        let new = flags & header_flags::ALL & !self.flags;
+        if new & header_flags::REPLAYED != 0 {
+            tracing::warn!(
+                "{stream}: a replayed sample entered {process}; everything it publishes is \
+                 marked replayed until it restarts"
+            );
+        }
+        self.flags |= new;
+    }
+
+    /// The flags to publish with ([`Publisher::publish_derived`]).
+    pub fn flags(&self) -> u32 {
+        self.flags
+    }
+}
+
 /// Counts of what a reader dropped or noticed.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ReadCounters {
@@ -317,6 +369,8 @@ pub struct ReadCounters {
     pub publisher_changes: u64,
     /// Times the origin changed after the previous publisher had gone quiet: a restart.
     pub publisher_restarts: u64,
+    /// Valid samples taken that carry [`header_flags::REPLAYED`] (recorded data).
+    pub replayed: u64,
 }
 
 /// A new publisher that appears within this many nominal periods of the old one's last sample
@@ -365,7 +419,12 @@ impl SequenceTrack {
     fn admit<T: Payload>(&mut self, origin: UniquePublisherId, payload: &T, now_ns: u64) -> bool {
         let verdict = self.judge(origin, payload, now_ns);
         match verdict {
-            Ok(()) => self.counters.received += 1,
+            Ok(()) => {
+                self.counters.received += 1;
+                if payload.header().flags & header_flags::REPLAYED != 0 {
+                    self.counters.replayed += 1;
+                }
+            }
             Err(r) => {
                 match r {
                     Rejection::OutOfOrder { .. } => self.counters.out_of_order += 1,

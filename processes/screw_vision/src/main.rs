@@ -2,6 +2,7 @@
 
 use anyhow::Context;
 use cell_runtime::clock::{Clock, ClockStop};
+use cell_runtime::ports::Inherited;
 use cell_runtime::{cli::CellArgs, node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
 use cell_screw_vision::{ScrewVision, WarnLimiter};
 use clap::Parser;
@@ -28,13 +29,15 @@ const WAIT: Duration = Duration::from_millis(100);
 /// At most one warning about rejected frames per this period [ns].
 const WARN_PERIOD_NS: u64 = 2_000_000_000;
 
-/// Publishes the hole table of the image captured at `source_ns`.
+/// Publishes the hole table of the image captured at `source_ns`, with the header flags its
+/// inputs handed down (`inherited`).
 fn publish_table(
     screws: &mut cell_runtime::ports::Publisher<shared_types::samples::ScrewTable>,
     vision: &ScrewVision,
     source_ns: u64,
+    inherited: u32,
 ) {
-    if let Err(e) = screws.publish(source_ns, |t| vision.write_table(t)) {
+    if let Err(e) = screws.publish_derived(source_ns, inherited, |t| vision.write_table(t)) {
         warn!("vision/screws not published: {e}");
     }
 }
@@ -78,6 +81,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut pending: Option<(u64, u64)> = None;
     let mut failed = WarnLimiter::new(WARN_PERIOD_NS);
     let (mut invalid_warn, mut invalid_reported) = (WarnLimiter::new(WARN_PERIOD_NS), 0u64);
+    let mut inherited = Inherited::default();
     info!("screw_vision running");
     println!("{}", serde_json::json!({ "event": "ready" }));
     notify::ready();
@@ -94,21 +98,27 @@ fn run(args: Args) -> anyhow::Result<()> {
         let now = clock.now_ns();
         if let Some((due, source_ns)) = pending {
             if now >= due {
-                publish_table(&mut screws, &vision, source_ns);
+                publish_table(&mut screws, &vision, source_ns, inherited.flags());
                 pending = None;
             }
         }
         status.poll(now);
         let mask = status.sample().map_or(0, |s| s.tightened_mask);
+        let status_flags = status.sample().map_or(0, |s| s.header.flags);
+        inherited.see("screw vision", "controller/status", status_flags);
         images.drain(now, |image| {
             if let Some((_, source_ns)) = pending.take() {
                 // A new image before the last table was due: that table goes out now.
-                publish_table(&mut screws, &vision, source_ns);
+                publish_table(&mut screws, &vision, source_ns, inherited.flags());
             }
+            inherited.see("screw vision", "camera/image", image.header.flags);
             match vision.step(image, mask) {
-                Ok(_) if delay_ns == 0 => {
-                    publish_table(&mut screws, &vision, image.header.source_time_ns)
-                }
+                Ok(_) if delay_ns == 0 => publish_table(
+                    &mut screws,
+                    &vision,
+                    image.header.source_time_ns,
+                    inherited.flags(),
+                ),
                 Ok(_) => pending = Some((now + delay_ns, image.header.source_time_ns)),
                 Err(e) => {
                     if let Some(hidden) = failed.allow(now) {

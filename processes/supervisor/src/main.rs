@@ -7,6 +7,7 @@ use cell_runtime::{
     cli::CellArgs,
     clock::{Clock, Ticker},
     node::CellNode,
+    ports::Inherited,
     signals::Shutdown,
     sim_clock::Rank,
 };
@@ -54,6 +55,7 @@ fn run(args: Args) -> Result<()> {
     let mut clock = Clock::join(args.cell.clock(), &ipc, "supervisor", Rank::Supervisor, &[])?;
     let mut supervisor = Supervisor::new(&config, clock.now_ns());
     let mut timer = Ticker::new(streams::SUPERVISOR_MODE.spec.period_ns());
+    let mut inherited = Inherited::default();
     cell_runtime::notify::ready();
     while shutdown.requested().is_none() {
         let now = timer.wait(&mut clock)?.now_ns;
@@ -73,6 +75,16 @@ fn run(args: Args) -> Result<()> {
             screws_fresh,
             status: status.sample().filter(|_| status_fresh),
         };
+        for (stream, flags) in [
+            (
+                "kinect/skeleton",
+                skeletons.sample().map(|k| k.header.flags),
+            ),
+            ("vision/screws", screws.sample().map(|t| t.header.flags)),
+            ("controller/status", status.sample().map(|c| c.header.flags)),
+        ] {
+            inherited.see("the supervisor", stream, flags.unwrap_or(0));
+        }
         let (state, changed) = supervisor.tick(&input);
         let state = *state;
         if changed {
@@ -84,7 +96,7 @@ fn run(args: Args) -> Result<()> {
                 state.hand_point
             );
         }
-        mode_out.publish(now, |m| {
+        mode_out.publish_derived(now, inherited.flags(), |m| {
             m.mode = state.mode as u32;
             m.reason = state.reason as u32;
             m.transition_count = state.transitions;

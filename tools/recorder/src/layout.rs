@@ -77,7 +77,7 @@ impl Field {
 /// The layout of one `#[repr(C)]` struct.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Layout {
-    /// The layout-versioned type name, e.g. `robotcell.RobotState.v1`.
+    /// The layout-versioned type name, e.g. `robotcell.RobotState.v2`.
     pub type_name: &'static str,
     /// `size_of` the struct [bytes].
     pub size: usize,
@@ -158,69 +158,71 @@ const HEADER: Field = field("header", 0, Struct(&SAMPLE_HEADER), &[]);
 
 /// `SampleHeader`.
 pub const SAMPLE_HEADER: Layout = Layout {
-    type_name: "robotcell.SampleHeader.v1",
-    size: 24,
+    type_name: "robotcell.SampleHeader.v2",
+    size: 32,
     fields: &[
         field("sequence", 0, U64, &[]),
         field("source_time_ns", 8, U64, &[]),
         field("publish_time_ns", 16, U64, &[]),
+        field("flags", 24, U32, &[]),
+        field("reserved", 28, U32, &[]),
     ],
 };
 
 /// `RobotState`.
 pub const ROBOT_STATE: Layout = Layout {
-    type_name: "robotcell.RobotState.v1",
-    size: 152,
+    type_name: "robotcell.RobotState.v2",
+    size: 160,
     fields: &[
         HEADER,
-        field("q", 24, F64, &[7]),
-        field("q_dot", 80, F64, &[7]),
-        field("status", 136, U32, &[]),
-        field("fault_events", 140, U32, &[]),
-        field("last_command_sequence", 144, U64, &[]),
+        field("q", 32, F64, &[7]),
+        field("q_dot", 88, F64, &[7]),
+        field("status", 144, U32, &[]),
+        field("fault_events", 148, U32, &[]),
+        field("last_command_sequence", 152, U64, &[]),
     ],
 };
 
 /// `RobotCommand`.
 pub const ROBOT_COMMAND: Layout = Layout {
-    type_name: "robotcell.RobotCommand.v1",
-    size: 200,
+    type_name: "robotcell.RobotCommand.v2",
+    size: 208,
     fields: &[
         HEADER,
-        field("q", 24, F64, &[7]),
-        field("q_dot", 80, F64, &[7]),
-        field("q_ddot", 136, F64, &[7]),
-        field("mode", 192, U32, &[]),
-        field("flags", 196, U32, &[]),
+        field("q", 32, F64, &[7]),
+        field("q_dot", 88, F64, &[7]),
+        field("q_ddot", 144, F64, &[7]),
+        field("mode", 200, U32, &[]),
+        field("flags", 204, U32, &[]),
     ],
 };
 
 /// `CameraImage`.
 pub const CAMERA_IMAGE: Layout = Layout {
-    type_name: "robotcell.CameraImage.v1",
-    size: 96 + 1024 * 768,
+    type_name: "robotcell.CameraImage.v2",
+    size: 104 + 1024 * 768,
     fields: &[
         HEADER,
-        field("q_at_capture", 24, F64, &[7]),
-        field("width", 80, U32, &[]),
-        field("height", 84, U32, &[]),
-        field("encoding", 88, U32, &[]),
-        field("stride", 92, U32, &[]),
-        field("pixels", 96, U8, &[768, 1024]),
+        field("q_at_capture", 32, F64, &[7]),
+        field("width", 88, U32, &[]),
+        field("height", 92, U32, &[]),
+        field("encoding", 96, U32, &[]),
+        field("stride", 100, U32, &[]),
+        field("pixels", 104, U8, &[768, 1024]),
     ],
 };
 
 /// `KinectSkeleton`.
 pub const KINECT_SKELETON: Layout = Layout {
-    type_name: "robotcell.KinectSkeleton.v1",
-    size: 456,
+    type_name: "robotcell.KinectSkeleton.v2",
+    size: 464,
     fields: &[
         HEADER,
-        field("joints", 24, F64, &[15, 3]),
-        field("confidence", 384, F32, &[15]),
-        field("tracked", 444, U32, &[]),
-        field("user_id", 448, U32, &[]),
-        field("reserved", 452, U32, &[]),
+        field("joints", 32, F64, &[15, 3]),
+        field("confidence", 392, F32, &[15]),
+        field("tracked", 452, U32, &[]),
+        field("user_id", 456, U32, &[]),
+        field("reserved", 460, U32, &[]),
     ],
 };
 
@@ -239,65 +241,70 @@ pub const HOLE: Layout = Layout {
 
 /// `ScrewTable`.
 pub const SCREW_TABLE: Layout = Layout {
-    type_name: "robotcell.ScrewTable.v1",
-    size: 96 + 32 * 56,
+    type_name: "robotcell.ScrewTable.v2",
+    size: 104 + 32 * 56,
     fields: &[
         HEADER,
-        field("image_sequence", 24, U64, &[]),
-        field("q_at_capture", 32, F64, &[7]),
-        field("hole_count", 88, U32, &[]),
-        field("target", 92, I32, &[]),
-        field("holes", 96, Struct(&HOLE), &[32]),
+        field("image_sequence", 32, U64, &[]),
+        field("q_at_capture", 40, F64, &[7]),
+        field("hole_count", 96, U32, &[]),
+        field("target", 100, I32, &[]),
+        field("holes", 104, Struct(&HOLE), &[32]),
     ],
 };
 
 /// `SupervisorMode`.
 pub const SUPERVISOR_MODE: Layout = Layout {
-    type_name: "robotcell.SupervisorMode.v1",
-    size: 80,
+    type_name: "robotcell.SupervisorMode.v2",
+    size: 88,
     fields: &[
         HEADER,
-        field("mode", 24, U32, &[]),
-        field("reason", 28, U32, &[]),
-        field("transition_count", 32, U64, &[]),
-        field("mode_since_ns", 40, U64, &[]),
-        field("hand_point", 48, F64, &[3]),
-        field("target_hole", 72, I32, &[]),
-        field("reserved", 76, U32, &[]),
+        field("mode", 32, U32, &[]),
+        field("reason", 36, U32, &[]),
+        field("transition_count", 40, U64, &[]),
+        field("mode_since_ns", 48, U64, &[]),
+        field("hand_point", 56, F64, &[3]),
+        field("target_hole", 80, I32, &[]),
+        field("reserved", 84, U32, &[]),
     ],
 };
 
 /// `ControllerStatus`.
 pub const CONTROLLER_STATUS: Layout = Layout {
-    type_name: "robotcell.ControllerStatus.v1",
-    size: 264,
+    type_name: "robotcell.ControllerStatus.v2",
+    size: 304,
     fields: &[
         HEADER,
-        field("mode", 24, U32, &[]),
-        field("halt_reason", 28, U32, &[]),
-        field("halt_latched", 32, U32, &[]),
-        field("target_hole", 36, I32, &[]),
-        field("task_error", 40, F64, &[6]),
-        field("q_dot", 88, F64, &[7]),
-        field("ct_progress", 144, F64, &[]),
-        field("tightened_mask", 152, U64, &[]),
-        field("ticks", 160, U64, &[]),
-        field("overruns", 168, U64, &[]),
-        field("wakeup_histogram", 176, U32, &[16]),
-        field("compute_ns", 240, U64, &[]),
-        field("compute_ns_max", 248, U64, &[]),
-        field("wakeup_ns_max", 256, U64, &[]),
+        field("mode", 32, U32, &[]),
+        field("halt_reason", 36, U32, &[]),
+        field("halt_latched", 40, U32, &[]),
+        field("target_hole", 44, I32, &[]),
+        field("task_error", 48, F64, &[6]),
+        field("q_dot", 96, F64, &[7]),
+        field("ct_progress", 152, F64, &[]),
+        field("tightened_mask", 160, U64, &[]),
+        field("ticks", 168, U64, &[]),
+        field("overruns", 176, U64, &[]),
+        field("wakeup_histogram", 184, U32, &[16]),
+        field("compute_ns", 248, U64, &[]),
+        field("compute_ns_max", 256, U64, &[]),
+        field("wakeup_ns_max", 264, U64, &[]),
+        field("refused_rearms", 272, U64, &[]),
+        field("refused_replayed", 280, U64, &[]),
+        field("refused_targets", 288, U64, &[]),
+        field("last_refusal", 296, U32, &[]),
+        field("robot_status", 300, U32, &[]),
     ],
 };
 
 /// `RearmRequest`.
 pub const REARM_REQUEST: Layout = Layout {
-    type_name: "robotcell.RearmRequest.v2",
-    size: 32,
+    type_name: "robotcell.RearmRequest.v3",
+    size: 40,
     fields: &[
         HEADER,
-        field("requester_pid", 24, U32, &[]),
-        field("clears", 28, U32, &[]),
+        field("requester_pid", 32, U32, &[]),
+        field("clears", 36, U32, &[]),
     ],
 };
 
@@ -314,20 +321,20 @@ pub const TRUTH_HOLE: Layout = Layout {
 
 /// `WorldTruth`.
 pub const WORLD_TRUTH: Layout = Layout {
-    type_name: "robotcell.WorldTruth.v1",
-    size: 144 + 32 * 32,
+    type_name: "robotcell.WorldTruth.v2",
+    size: 152 + 32 * 32,
     fields: &[
         HEADER,
-        field("hand", 24, F64, &[3]),
-        field("tool_tip", 48, F64, &[3]),
-        field("tool_axis", 72, F64, &[3]),
-        field("contact_position", 96, F64, &[3]),
-        field("contact_axis_offset", 120, F64, &[]),
-        field("hand_present", 128, U32, &[]),
-        field("hole_count", 132, U32, &[]),
-        field("contact", 136, U32, &[]),
-        field("contact_hole", 140, I32, &[]),
-        field("holes", 144, Struct(&TRUTH_HOLE), &[32]),
+        field("hand", 32, F64, &[3]),
+        field("tool_tip", 56, F64, &[3]),
+        field("tool_axis", 80, F64, &[3]),
+        field("contact_position", 104, F64, &[3]),
+        field("contact_axis_offset", 128, F64, &[]),
+        field("hand_present", 136, U32, &[]),
+        field("hole_count", 140, U32, &[]),
+        field("contact", 144, U32, &[]),
+        field("contact_hole", 148, I32, &[]),
+        field("holes", 152, Struct(&TRUTH_HOLE), &[32]),
     ],
 };
 
@@ -366,7 +373,7 @@ mod tests {
         check_layout!(
             SAMPLE_HEADER,
             SampleHeader,
-            [sequence, source_time_ns, publish_time_ns]
+            [sequence, source_time_ns, publish_time_ns, flags, reserved]
         );
         check_layout!(
             ROBOT_STATE,
@@ -452,7 +459,12 @@ mod tests {
                 wakeup_histogram,
                 compute_ns,
                 compute_ns_max,
-                wakeup_ns_max
+                wakeup_ns_max,
+                refused_rearms,
+                refused_replayed,
+                refused_targets,
+                last_refusal,
+                robot_status
             ]
         );
         check_layout!(REARM_REQUEST, RearmRequest, [header, requester_pid, clears]);
@@ -479,14 +491,14 @@ mod tests {
     #[test]
     fn the_schema_json_names_nested_structs_and_the_version() {
         let v = SCREW_TABLE.to_json();
-        assert_eq!(v["type_name"], "robotcell.ScrewTable.v1");
-        assert_eq!(v["layout_version"], 1);
+        assert_eq!(v["type_name"], "robotcell.ScrewTable.v2");
+        assert_eq!(v["layout_version"], 2);
         assert_eq!(v["fields"][5]["type"], "robotcell.Hole.v1");
         assert_eq!(v["fields"][5]["count"], 32);
         assert_eq!(v["structs"]["robotcell.Hole.v1"]["size"], 56);
         assert_eq!(
-            v["structs"]["robotcell.SampleHeader.v1"]["fields"][2]["offset"],
-            16
+            v["structs"]["robotcell.SampleHeader.v2"]["fields"][3]["offset"],
+            24
         );
     }
 }

@@ -14,9 +14,9 @@
 //! ```
 //! use cell_recorder::layout;
 //! let v = layout::ROBOT_STATE.to_json();
-//! assert_eq!(v["type_name"], "robotcell.RobotState.v1");
+//! assert_eq!(v["type_name"], "robotcell.RobotState.v2");
 //! assert_eq!(v["fields"][1]["name"], "q");
-//! assert_eq!(v["fields"][1]["offset"], 24);
+//! assert_eq!(v["fields"][1]["offset"], 32);
 //! ```
 #![warn(missing_docs)]
 

@@ -3,7 +3,9 @@
 //!
 //! The whole file is checked (every CRC, every channel and size) before the first sample goes
 //! out: a corrupt recording never reaches a motion. Headers are stamped fresh by the publisher;
-//! each sample keeps its recorded age (publish - source time).
+//! each sample keeps its recorded age (publish - source time) and carries
+//! `header_flags::REPLAYED`, as does whatever a process computes from it: a cell's controller
+//! refuses replayed input unless its config says the cell was started for replay.
 
 use crate::read::{for_each_raw, require_streams, RawSample, RecordingReadError};
 use crate::tap::{select_streams, TapError};
@@ -21,7 +23,10 @@ use std::path::PathBuf;
 #[command(after_help = "Examples:\n  cell replay run.mcap\n  \
 cell replay run.mcap --streams camera/image,kinect/skeleton --speed 0.5\n\n\
 Publishes through the stream table's ports, as the second publisher a stream admits; do not \
-replay a stream whose live publisher runs, unless you mean to mix them.")]
+replay a stream whose live publisher runs, unless you mean to mix them. Every sample is \
+flagged as replayed: a controller refuses (latches ReplayedInput on) replayed robot/state, \
+supervisor/mode, vision/screws or kinect/skeleton, or anything computed from them, unless \
+cell.toml sets controller.accept_replayed_input = true.")]
 pub struct ReplayArgs {
     /// The recording.
     #[arg(value_name = "FILE.mcap")]
@@ -113,7 +118,10 @@ fn open_publisher(
         node: &CellNode,
         s: &Stream<T>,
     ) -> Result<Box<dyn AnyPublisher>, PortOpenError> {
-        Ok(Box::new(node.publisher(s)?))
+        let mut publisher = node.publisher(s)?;
+        // Recorded data never passes for live data (the controller refuses it).
+        publisher.mark_replayed();
+        Ok(Box::new(publisher))
     }
     let mut found = None;
     macro_rules! pick {
