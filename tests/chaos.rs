@@ -1,6 +1,9 @@
 //! Issue 8: a fault-injection campaign of 20 faults on the running simulated cell. Every fault
 //! must be detected within its budget, the arm must stand still with no collision and no limit
 //! violation, and the cell must recover after a re-arm; chaos.json and chaos.png are written.
+//! Issue 18: the kinds are taken in turn, so the 20 include the faults brought from outside:
+//! a frozen robot state republished by a second publisher latches `InvalidInput`, a replayed
+//! skeleton `ReplayedInput`, and a replayed re-arm of a latched cell is refused.
 
 use cell_integration::{bin, retry_once_after_overrun, workspace, Attempt, Isolation, Proc};
 use std::time::Duration;
@@ -54,6 +57,28 @@ fn campaign(name: &str) -> Attempt<()> {
     assert_eq!(report["recovered"], 20, "{report}");
     assert_eq!(report["collisions"], 0, "{report}");
     assert_eq!(report["limit_violations"], 0, "{report}");
+    assert_eq!(
+        report["unexpected_latches"].as_array().map(Vec::len),
+        Some(0),
+        "{report}"
+    );
+    let records = report["records"].as_array().unwrap();
+    let of_kind = |kind: &str| -> Vec<&serde_json::Value> {
+        records.iter().filter(|r| r["kind"] == kind).collect()
+    };
+    for (kind, reason) in [
+        ("frozen_robot_state", "InvalidInput"),
+        ("replayed_skeleton", "ReplayedInput"),
+    ] {
+        assert!(!of_kind(kind).is_empty(), "no {kind} injected: {report}");
+        for r in of_kind(kind) {
+            assert_eq!(r["halt_reason"], reason, "{r}");
+        }
+    }
+    assert!(!of_kind("replayed_rearm").is_empty(), "{report}");
+    for r in of_kind("replayed_rearm") {
+        assert_eq!(r["replayed_rearm_refused"], true, "{r}");
+    }
     assert!(out.join("chaos.png").is_file());
     assert!(status.success(), "{log}");
     Attempt::Done(())

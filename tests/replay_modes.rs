@@ -3,6 +3,9 @@
 //! through the same sequence of SA and CT transitions, screw by screw, as the recorded run.
 //! Both cells run on simulated time; the replayed one is paced to the wall (`--pace
 //! realtime`), as the replay is.
+//!
+//! Issue 18, path 6: that cell was started for replay (`controller.accept_replayed_input`).
+//! The same replay into a cell that was not latches `ReplayedInput` and never leaves Halt.
 
 use cell_integration::{bin, workspace, Isolation, Proc};
 use std::path::Path;
@@ -38,8 +41,9 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
-/// The shipped config without the camera and the Kinect, whose streams the replay provides.
-fn config_without_sensors(dir: &Path) -> std::path::PathBuf {
+/// The shipped config without the camera and the Kinect, whose streams the replay provides;
+/// started for replay (its controller takes replayed samples) when `for_replay`.
+fn config_without_sensors(dir: &Path, for_replay: bool) -> std::path::PathBuf {
     let text = std::fs::read_to_string(workspace().join("deploy/config/cell.toml")).unwrap();
     let mut kept = Vec::new();
     for block in text.split("[[launcher.process]]") {
@@ -49,9 +53,25 @@ fn config_without_sensors(dir: &Path) -> std::path::PathBuf {
         }
         kept.push(block);
     }
+    let mut text = kept.join("[[launcher.process]]");
+    if for_replay {
+        text = text.replacen(
+            "[controller]\n",
+            "[controller]\naccept_replayed_input = true\n",
+            1,
+        );
+        assert!(text.contains("accept_replayed_input = true"));
+    }
     let path = dir.join("no_sensors.toml");
-    std::fs::write(&path, kept.join("[[launcher.process]]")).unwrap();
+    std::fs::write(&path, text).unwrap();
     path
+}
+
+fn replay_args(iso: &Isolation, mcap: &Path, config: &Path) -> Vec<String> {
+    let mut args = vec!["replay".to_string(), mcap.display().to_string()];
+    args.extend(["--streams".into(), "camera/image,kinect/skeleton".into()]);
+    args.extend(iso.cell_args(config));
+    args
 }
 
 #[test]
@@ -69,7 +89,7 @@ fn replayed_perception_reproduces_the_mode_sequence() {
 
     let replayed = Isolation::new("rep");
     let b = replayed.dir.path().join("b");
-    let reduced = config_without_sensors(replayed.dir.path());
+    let reduced = config_without_sensors(replayed.dir.path(), true);
     // An upper bound only: the test stops the cell once the replay is done.
     let d = format!("{:.1}", duration + 30.0);
     let mut second = Proc::start(
@@ -85,13 +105,10 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     second.wait_for(Duration::from_secs(60), "arming", |l| {
         l.contains("controller armed").then_some(())
     });
-    let mut replay_args = vec![
-        "replay".to_string(),
-        a.join("cell.mcap").display().to_string(),
-    ];
-    replay_args.extend(["--streams".into(), "camera/image,kinect/skeleton".into()]);
-    replay_args.extend(replayed.cell_args(&reduced));
-    let mut replay = Proc::start(&bin("cell"), &replay_args);
+    let mut replay = Proc::start(
+        &bin("cell"),
+        &replay_args(&replayed, &a.join("cell.mcap"), &reduced),
+    );
     assert!(
         replay.wait_exit(Duration::from_secs(600)).success(),
         "cell replay failed"
@@ -105,4 +122,43 @@ fn replayed_perception_reproduces_the_mode_sequence() {
         sa_ct(&original),
         "recorded:\n{original}\nreplayed:\n{again}"
     );
+    drop(second);
+
+    // Path 6: a cell that was not started for replay refuses the same recording.
+    let live = Isolation::new("live");
+    let c = live.dir.path().join("c");
+    let not_for_replay = config_without_sensors(live.dir.path(), false);
+    let mut third = Proc::start(
+        &bin("cell"),
+        &run_args(
+            &live,
+            &not_for_replay,
+            &c,
+            &["--no-tap", "--duration", &d, "--pace", "realtime"],
+        ),
+    );
+    third.wait_for(Duration::from_secs(60), "arming", |l| {
+        l.contains("controller armed").then_some(())
+    });
+    let _replay = Proc::start(
+        &bin("cell"),
+        &replay_args(&live, &a.join("cell.mcap"), &not_for_replay),
+    );
+    third.wait_for(Duration::from_secs(120), "the ReplayedInput latch", |l| {
+        l.contains("halt latch: ReplayedInput").then_some(())
+    });
+    third.signal(libc::SIGTERM);
+    third.wait_exit(Duration::from_secs(120));
+    let refused = summary(&c);
+    assert!(
+        sa_ct(&refused).is_empty(),
+        "moved on replayed data: {refused}"
+    );
+    let halts: Vec<&str> = refused["fault_halts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|h| h["reason"].as_str())
+        .collect();
+    assert_eq!(halts.first(), Some(&"ReplayedInput"), "{refused}");
 }

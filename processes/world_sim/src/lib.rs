@@ -18,7 +18,7 @@
 //!
 //! let q0 = JointVector::from([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0]);
 //! let mut arm = RobotSim::new(RobotSimParams::lwr4(40_000_000), &q0);
-//! let c = JointCommand { sequence: 0, publish_time_ns: 1_000_000, q: q0,
+//! let c = JointCommand { sequence: 0, publish_time_ns: 1_000_000, source_time_ns: 1_000_000, q: q0,
 //!     q_dot: JointVector::zeros(), q_ddot: JointVector::zeros() };
 //! arm.tick(1_000_000, Some(&c));
 //! assert_eq!(arm.status(), 0);

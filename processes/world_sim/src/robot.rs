@@ -24,6 +24,10 @@ pub struct JointCommand {
     pub sequence: u64,
     /// When it was published [ns, CLOCK_MONOTONIC]; the watchdog judges its age on this.
     pub publish_time_ns: u64,
+    /// The controller tick it was computed for [ns]: how much motion it covers since the last
+    /// one applied comes from this (a command sample can carry several ticks of motion when
+    /// the controller's publishing thread sent only the newest of them).
+    pub source_time_ns: u64,
     /// Commanded positions [rad].
     pub q: JointVector,
     /// Commanded velocities [rad/s].
@@ -37,6 +41,7 @@ impl From<&RobotCommand> for JointCommand {
         JointCommand {
             sequence: c.header.sequence,
             publish_time_ns: c.header.publish_time_ns,
+            source_time_ns: c.header.source_time_ns,
             q: JointVector::from(c.q),
             q_dot: JointVector::from(c.q_dot),
             q_ddot: JointVector::from(c.q_ddot),
@@ -152,6 +157,8 @@ pub struct RobotSim {
     fault_events: u32,
     last_sequence: Option<u64>,
     applied_sequence: Option<u64>,
+    /// The source time of the last command applied.
+    applied_source_ns: Option<u64>,
     /// Ticks the current command has already been applied (it is extrapolated when repeated).
     repeats: u32,
 }
@@ -168,6 +175,7 @@ impl RobotSim {
             fault_events: 0,
             last_sequence: None,
             applied_sequence: None,
+            applied_source_ns: None,
             repeats: 0,
         }
     }
@@ -258,6 +266,7 @@ impl RobotSim {
         }
         self.follow(c);
         self.applied_sequence = Some(c.sequence);
+        self.applied_source_ns = Some(c.source_time_ns);
         events
     }
 
@@ -294,11 +303,17 @@ impl RobotSim {
     pub fn violation(&self, c: &JointCommand) -> Option<LimitViolation> {
         let l = &self.params.limits;
         // On real time the two 1 kHz loops are asynchronous: a command may come two controller
-        // periods after the last one applied (its sequence says so), and then covers two
-        // periods of motion. At most the watchdog's worth: an older gap is a lost link.
-        let most = (self.params.watchdog_ns as f64 / (self.params.period_s * 1e9)).max(1.0);
-        let periods = match self.applied_sequence {
-            Some(applied) if c.sequence > applied => ((c.sequence - applied) as f64).min(most),
+        // periods after the last one applied, and then covers two periods of motion. Its
+        // source time (the controller's tick) says how many: the sample sequence does not, as
+        // the controller publishes only the newest of the ticks its publishing thread missed.
+        // At most the watchdog's worth: an older gap is a lost link.
+        let period_ns = self.params.period_s * 1e9;
+        let most = (self.params.watchdog_ns as f64 / period_ns).max(1.0);
+        let periods = match self.applied_source_ns {
+            Some(applied) if c.source_time_ns > applied => ((c.source_time_ns - applied) as f64
+                / period_ns)
+                .round()
+                .clamp(1.0, most),
             _ => 1.0,
         };
         let dt = self.params.period_s * periods;
@@ -411,6 +426,7 @@ mod tests {
         JointCommand {
             sequence: seq,
             publish_time_ns: now_ns,
+            source_time_ns: now_ns,
             q,
             q_dot,
             q_ddot: JointVector::zeros(),
@@ -470,6 +486,48 @@ mod tests {
             let expected = last.q + v * (extra as f64 * 1e-3);
             assert!((robot.q() - expected).amax() < 1e-12);
         }
+    }
+
+    /// Accelerates every joint at 90 % of its limit to `fraction` of its velocity limit;
+    /// returns the last tick, position and velocity.
+    fn accelerate(
+        robot: &mut RobotSim,
+        fraction: f64,
+        ticks: u64,
+    ) -> (u64, JointVector, JointVector) {
+        let l = JointLimits::lwr4();
+        let dt = 1e-3;
+        let (mut q, mut v) = (start(), JointVector::zeros());
+        for k in 1..=ticks {
+            let a = JointVector::from_fn(|i, _| {
+                let step = 0.9 * l.a_max[i] * dt;
+                (fraction * l.v_max[i] - v[i]).clamp(-step, step) / dt
+            });
+            v += a * dt;
+            q += v * dt;
+            let mut c = command(k, k * TICK_NS, q, v);
+            c.q_ddot = a;
+            let ev = robot.tick(k * TICK_NS, Some(&c));
+            assert_eq!(ev.violation, None, "tick {k}");
+        }
+        (ticks, q, v)
+    }
+
+    #[test]
+    fn a_command_carrying_two_ticks_of_motion_is_judged_over_both() {
+        let mut robot = RobotSim::new(RobotSimParams::lwr4(BUDGET_NS), &start());
+        let (k, q, v) = accelerate(&mut robot, 0.6, 600);
+        // The next sample (sequence + 1) is the controller's tick after next: two periods of
+        // motion at 60 % of v_max, within the limit over the two periods its source time says.
+        let mut c = command(k + 1, (k + 2) * TICK_NS, q + v * 2e-3, v);
+        let ev = robot.tick((k + 2) * TICK_NS, Some(&c));
+        assert_eq!(ev.violation, None, "two ticks of motion over two periods");
+        // Two more ticks of motion claimed as one period's worth: 120 % of v_max.
+        c.sequence += 1;
+        c.source_time_ns += TICK_NS;
+        c.q += v * 2e-3;
+        let ev = robot.tick((k + 3) * TICK_NS, Some(&c));
+        assert_eq!(ev.violation.map(|x| x.kind), Some(LimitKind::Velocity));
     }
 
     #[test]

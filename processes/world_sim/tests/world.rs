@@ -41,6 +41,7 @@ impl Driver {
         let c = JointCommand {
             sequence: self.sequence,
             publish_time_ns: self.now_ns,
+            source_time_ns: self.now_ns,
             q,
             q_dot,
             q_ddot,

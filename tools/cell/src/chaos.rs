@@ -3,23 +3,27 @@
 //! At random times it injects, among the faults that are critical in the mode the cell is in
 //! (DESIGN section 2; vision in SA, the skeleton in HA, the supervisor always): SIGKILL or
 //! SIGSTOP of a perception process or of the supervisor, CPU starvation of one, a second
-//! publisher repeating a frozen supervisor/mode sample, and a NaN in supervisor/mode. After
-//! each it records when the controller detected it, when the first halting command went out,
-//! when the arm stood still, how far the tool travelled, collisions and limit violations;
+//! publisher repeating a frozen supervisor/mode sample, a NaN in supervisor/mode, and, in any
+//! mode, the faults a recording or a rogue driver brings from outside (issue 18): a robot
+//! state republished frozen, a replayed skeleton, and a replayed re-arm of a latched cell.
+//! After each it records when the controller detected it, when the first halting command went
+//! out, when the arm stood still, how far the tool travelled, collisions and limit violations;
 //! then it undoes the fault (the launcher restarts killed processes), re-arms and goes on.
+//! Kinds are taken in turn (`--kinds` narrows them), the target of each drawn at random.
 
 use crate::launcher::{Session, StartOptions};
 use anyhow::{bail, Context, Result};
 use cell_runtime::cli::CellArgs;
 use cell_runtime::clock::monotonic_ns;
-use cell_runtime::ports::{Every, Latest};
+use cell_runtime::ports::{Every, Latest, Publisher, RESTART_PERIODS};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shared_types::config::CellConfig;
 use shared_types::config::ClockKind;
 use shared_types::robot::{link_frames, JointVector};
 use shared_types::samples::{
-    command_flags, ControllerStatus, HaltReason, Mode, RobotCommand, RobotState,
+    command_flags, ControllerStatus, HaltReason, KinectSkeleton, Mode, Refusal, RobotCommand,
+    RobotState,
 };
 use shared_types::streams::{self, StreamSpec};
 use std::path::PathBuf;
@@ -50,6 +54,9 @@ pub struct ChaosArgs {
     /// Longest pause between re-arming and the next fault [s] (drawn from half of it up).
     #[arg(long, default_value_t = 3.0)]
     gap_s: f64,
+    /// Comma-separated fault kinds to inject, taken in turn (default: every kind).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    kinds: Vec<Kind>,
 }
 
 /// Scheduling slack of a shared 2-core VM on top of "budget + one tick" (NOTES section 6).
@@ -63,15 +70,39 @@ const DETECT_TIMEOUT_NS: u64 = 5_000_000_000;
 /// Joint speed under which the arm counts as standing still [rad/s].
 const STILL_RAD_S: f64 = 1e-4;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 enum Kind {
+    /// SIGKILL of a process.
     Kill,
+    /// SIGSTOP of a process.
     Freeze,
+    /// CPU starvation of a process.
     Starve,
+    /// A second publisher repeating a frozen supervisor/mode sample.
     FrozenPublisher,
+    /// A NaN in supervisor/mode.
     Nan,
+    /// A second robot/state publisher republishing the last state, freshly stamped.
+    FrozenRobotState,
+    /// A replayed (flagged) copy of the live skeleton.
+    ReplayedSkeleton,
+    /// A latch (a NaN in supervisor/mode), then a replayed re-arm naming it, at standstill.
+    ReplayedRearm,
 }
+
+/// Every kind, in the order the campaign takes them.
+const KINDS: [Kind; 8] = [
+    Kind::Kill,
+    Kind::Freeze,
+    Kind::Starve,
+    Kind::FrozenPublisher,
+    Kind::Nan,
+    Kind::FrozenRobotState,
+    Kind::ReplayedSkeleton,
+    Kind::ReplayedRearm,
+];
 
 #[derive(Debug, Clone, Copy)]
 struct Fault {
@@ -104,14 +135,38 @@ fn candidates(mode: Option<Mode>) -> Vec<Fault> {
             });
         }
     }
-    for kind in [Kind::FrozenPublisher, Kind::Nan] {
+    for kind in [Kind::FrozenPublisher, Kind::Nan, Kind::ReplayedRearm] {
         faults.push(Fault {
             kind,
             target: "supervisor",
             stream: streams::SUPERVISOR_MODE.spec,
         });
     }
+    faults.push(Fault {
+        kind: Kind::FrozenRobotState,
+        target: "world_sim",
+        stream: streams::ROBOT_STATE.spec,
+    });
+    faults.push(Fault {
+        kind: Kind::ReplayedSkeleton,
+        target: "kinect",
+        stream: streams::KINECT_SKELETON.spec,
+    });
     faults
+}
+
+/// The `i`-th fault: the kinds in turn (those of `kinds` that the mode offers), its target
+/// drawn among the candidates of that kind.
+fn choose(i: usize, kinds: &[Kind], mode: Option<Mode>, rng: &mut impl Rng) -> Fault {
+    let options = candidates(mode);
+    let offered: Vec<Kind> = kinds
+        .iter()
+        .copied()
+        .filter(|k| options.iter().any(|f| f.kind == *k))
+        .collect();
+    let kind = offered[i % offered.len()];
+    let of_kind: Vec<&Fault> = options.iter().filter(|f| f.kind == kind).collect();
+    *of_kind[rng.random_range(0..of_kind.len())]
 }
 
 /// One injected fault.
@@ -135,6 +190,9 @@ struct Record {
     travel_after_fault_mm: f64,
     collisions: u64,
     limit_violations: u64,
+    /// For a replayed re-arm: the controller refused it (kept the latch, counted it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    replayed_rearm_refused: Option<bool>,
     recovered: bool,
 }
 
@@ -154,7 +212,16 @@ struct Report {
     collisions: u64,
     limit_violations: u64,
     recovered: usize,
+    /// Latches between faults that no fault explains (a false alarm, or a fault of ours).
+    unexpected_latches: Vec<UnexpectedLatch>,
     records: Vec<Record>,
+}
+
+/// A latch seen before a fault was injected.
+#[derive(Debug, Clone, Serialize)]
+struct UnexpectedLatch {
+    t_s: f64,
+    reason: String,
 }
 
 struct Probe {
@@ -185,17 +252,33 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
         state: session.node.latest(&streams::ROBOT_STATE, None)?,
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+    let kinds = match args.kinds.is_empty() {
+        true => KINDS.to_vec(),
+        false => args.kinds.clone(),
+    };
     wait_armed(&mut session, 120.0).context("the controller never armed")?;
     let mut records = Vec::new();
+    let mut unexpected = Vec::new();
     for i in 0..args.faults {
         let gap = rng.random_range(args.gap_s / 2.0..=args.gap_s.max(0.1));
         idle(&mut session, &mut probe, gap)?;
+        // A latch nobody injected is a finding of its own, never a detection of the next fault.
+        if let Some(s) = session.observer.last_status.filter(|s| s.halt_latched == 1) {
+            let reason =
+                HaltReason::from_wire(s.halt_reason).map_or("?".into(), |r| format!("{r:?}"));
+            let t = s.header.source_time_ns.saturating_sub(session.t0_ns()) as f64 / 1e9;
+            eprintln!(
+                "chaos: the controller latched {reason} by itself before fault {}",
+                i + 1
+            );
+            unexpected.push(UnexpectedLatch { t_s: t, reason });
+            rearm(&mut session, &mut probe, 60.0)?;
+        }
         let mode = session
             .observer
             .last_status
             .and_then(|s| Mode::from_wire(s.mode));
-        let options = candidates(mode);
-        let fault = options[rng.random_range(0..options.len())];
+        let fault = choose(i, &kinds, mode, &mut rng);
         let record = inject_and_measure(&mut session, &mut probe, &config, fault, mode)?;
         eprintln!(
             "chaos {}/{}: {:?} {} in {}: detect {} ms, standstill {} ms, {}",
@@ -217,7 +300,7 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
         records.push(record);
     }
     session.stop("campaign done");
-    let report = report(&scenario.scenario.name, args.seed, records);
+    let report = report(&scenario.scenario.name, args.seed, records, unexpected);
     std::fs::create_dir_all(&args.out)?;
     std::fs::write(
         args.out.join("chaos.json"),
@@ -238,7 +321,13 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
         report.limit_violations,
         args.out.join("chaos.json").display()
     );
+    let refused = report
+        .records
+        .iter()
+        .all(|r| r.replayed_rearm_refused != Some(false));
     let clean = report.halted_in_budget == report.faults
+        && refused
+        && report.unexpected_latches.is_empty()
         && report.recovered == report.faults
         && report.collisions == 0
         && report.limit_violations == 0;
@@ -260,7 +349,12 @@ fn quantile(values: &[f64], p: f64) -> f64 {
     v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
-fn report(scenario: &str, seed: u64, records: Vec<Record>) -> Report {
+fn report(
+    scenario: &str,
+    seed: u64,
+    records: Vec<Record>,
+    unexpected_latches: Vec<UnexpectedLatch>,
+) -> Report {
     let detect: Vec<f64> = records.iter().filter_map(|r| r.detect_ms).collect();
     let still: Vec<f64> = records.iter().filter_map(|r| r.standstill_ms).collect();
     Report {
@@ -280,6 +374,7 @@ fn report(scenario: &str, seed: u64, records: Vec<Record>) -> Report {
         collisions: records.iter().map(|r| r.collisions).sum(),
         limit_violations: records.iter().map(|r| r.limit_violations).sum(),
         recovered: records.iter().filter(|r| r.recovered).count(),
+        unexpected_latches,
         records,
     }
 }
@@ -333,7 +428,11 @@ fn tool_tip(config: &CellConfig, q: &[f64; 7]) -> nalgebra::Point3<f64> {
 fn bound_ns(config: &CellConfig, fault: &Fault) -> u64 {
     let tick = (1e9 / config.controller.rate_hz) as u64;
     match fault.kind {
-        Kind::FrozenPublisher | Kind::Nan => tick + VM_SLACK_NS,
+        Kind::FrozenPublisher | Kind::Nan | Kind::ReplayedRearm | Kind::FrozenRobotState => {
+            tick + VM_SLACK_NS
+        }
+        // The replay sends its first copy once a live skeleton arrives: within a period.
+        Kind::ReplayedSkeleton => fault.stream.period_ns() + tick + VM_SLACK_NS,
         Kind::Kill | Kind::Freeze | Kind::Starve => {
             let budget = config.staleness_budget_ns(fault.stream).unwrap_or(0);
             let cycle = if fault.kind == Kind::Starve {
@@ -348,6 +447,9 @@ fn bound_ns(config: &CellConfig, fault: &Fault) -> u64 {
 
 /// The modes in which `fault` must halt the controller.
 fn critical_modes(fault: &Fault) -> &'static [Mode] {
+    if matches!(fault.kind, Kind::FrozenRobotState | Kind::ReplayedSkeleton) {
+        return &Mode::ALL;
+    }
     match fault.target {
         "camera" | "screw_vision"
             if matches!(fault.kind, Kind::Kill | Kind::Freeze | Kind::Starve) =>
@@ -366,6 +468,10 @@ struct Injection {
     hog: Option<(Arc<AtomicBool>, std::thread::JoinHandle<()>)>,
     rogue: Option<cell_runtime::ports::Publisher<shared_types::samples::SupervisorMode>>,
     frozen: Option<shared_types::samples::SupervisorMode>,
+    /// A second robot/state publisher and the state it repeats.
+    rogue_state: Option<(Publisher<RobotState>, RobotState)>,
+    /// A replayed skeleton publisher, the live skeleton it copies, and when it last sent.
+    replayed_skeleton: Option<(Publisher<KinectSkeleton>, Latest<KinectSkeleton>, u64)>,
 }
 
 fn tasks_of(pid: i32) -> Vec<i32> {
@@ -398,6 +504,7 @@ impl Injection {
         session: &Session,
         fault: Fault,
         mode_sample: Option<shared_types::samples::SupervisorMode>,
+        state_sample: Option<RobotState>,
     ) -> Result<Injection> {
         let mut inj = Injection {
             fault,
@@ -405,6 +512,8 @@ impl Injection {
             hog: None,
             rogue: None,
             frozen: None,
+            rogue_state: None,
+            replayed_skeleton: None,
         };
         match fault.kind {
             Kind::Kill | Kind::Freeze | Kind::Starve => {
@@ -424,10 +533,23 @@ impl Injection {
                     _ => inj.starve(pid),
                 }
             }
-            Kind::FrozenPublisher | Kind::Nan => {
+            Kind::FrozenRobotState => {
+                let frozen = state_sample.context("no robot/state to freeze")?;
+                let rogue = session.node.publisher(&streams::ROBOT_STATE)?;
+                inj.rogue_state = Some((rogue, frozen));
+                inj.keep_going();
+            }
+            Kind::ReplayedSkeleton => {
+                let mut rogue = session.node.publisher(&streams::KINECT_SKELETON)?;
+                rogue.mark_replayed();
+                let live = session.node.latest(&streams::KINECT_SKELETON, None)?;
+                inj.replayed_skeleton = Some((rogue, live, 0));
+                inj.keep_going();
+            }
+            Kind::FrozenPublisher | Kind::Nan | Kind::ReplayedRearm => {
                 let mut rogue = session.node.publisher(&streams::SUPERVISOR_MODE)?;
                 let sample = mode_sample.context("no supervisor/mode to corrupt")?;
-                if fault.kind == Kind::Nan {
+                if fault.kind != Kind::FrozenPublisher {
                     rogue.publish_unvalidated(monotonic_ns(), |m| {
                         *m = sample;
                         m.hand_point[0] = f64::NAN;
@@ -469,10 +591,24 @@ impl Injection {
         self.hog = Some((stop, hog));
     }
 
-    /// Keeps a frozen publisher repeating its stale sample.
+    /// Keeps a frozen publisher repeating its stale sample, a rogue driver its frozen
+    /// state (freshly stamped), and a replay its copies of the live skeleton (at its rate).
     fn keep_going(&mut self) {
         if let (Some(rogue), Some(frozen)) = (self.rogue.as_mut(), self.frozen) {
             let _ = rogue.publish_as_is(|m| *m = frozen);
+        }
+        let now = monotonic_ns();
+        if let Some((rogue, frozen)) = self.rogue_state.as_mut() {
+            let _ = rogue.publish(now, |s| *s = *frozen);
+        }
+        if let Some((rogue, live, last)) = self.replayed_skeleton.as_mut() {
+            live.poll(now);
+            if let Some(copy) = live.sample().copied() {
+                if now >= *last + streams::KINECT_SKELETON.spec.period_ns() {
+                    let _ = rogue.publish(now, |s| *s = copy);
+                    *last = now;
+                }
+            }
         }
     }
 
@@ -489,6 +625,8 @@ impl Injection {
             }
         }
         self.rogue = None;
+        self.rogue_state = None;
+        self.replayed_skeleton = None;
     }
 }
 
@@ -604,10 +742,19 @@ fn inject_and_measure(
     let before = probe.state.sample().map_or(0, |s| s.fault_events);
     let collisions_before = session.observer.collisions;
     let t_fault = monotonic_ns();
-    let mut inj = Injection::apply(session, fault, mode_reader.sample().copied())?;
+    let state_sample = probe.state.sample().copied();
+    let mut inj = Injection::apply(session, fault, mode_reader.sample().copied(), state_sample)?;
     drop(mode_reader);
     let seen = watch(session, probe, &mut inj, t_fault, config)?;
     inj.undo();
+    // A rogue publisher's last sample is younger than the restart window, so the live
+    // publisher's next one counts as a change of publisher: let it come before re-arming.
+    let window_s = (RESTART_PERIODS + 1) as f64 * fault.stream.period_ns() as f64 / 1e9;
+    idle(session, probe, window_s)?;
+    let replayed_rearm_refused = match fault.kind {
+        Kind::ReplayedRearm => Some(replayed_rearm_refused(session, probe)?),
+        _ => None,
+    };
     let limit_violations = probe
         .state
         .sample()
@@ -631,13 +778,43 @@ fn inject_and_measure(
             .detect
             .and_then(|(_, r)| HaltReason::from_wire(r))
             .map_or("none".into(), |r| format!("{r:?}")),
-        halted_in_budget: seen
-            .detect
-            .map_or(seen.left_critical_mode, |(d, _)| d - t_fault <= bound),
+        // A fault that became harmless needs no halt; a later latch (a restarted publisher
+        // of the killed process) does not count against it.
+        halted_in_budget: seen.left_critical_mode
+            || seen.detect.is_some_and(|(d, _)| d - t_fault <= bound),
         left_critical_mode: seen.left_critical_mode,
         travel_after_fault_mm: seen.travel_m * 1e3,
         collisions: session.observer.collisions - collisions_before,
         limit_violations,
+        replayed_rearm_refused,
         recovered,
     })
+}
+
+/// Publishes a re-arm flagged replayed that names the latch, at standstill, and says whether
+/// the controller refused it: still latched 200 ms later, the refusal counted as replayed.
+fn replayed_rearm_refused(session: &mut Session, probe: &mut Probe) -> Result<bool> {
+    let status = |s: &Session| s.observer.last_status.context("no controller/status");
+    let before = status(session)?;
+    let Some(latch) =
+        HaltReason::from_wire(before.halt_reason).filter(|_| before.halt_latched == 1)
+    else {
+        eprintln!("chaos: no latch to try a replayed re-arm on");
+        return Ok(false);
+    };
+    let mut request = session.node.publisher(&streams::OPERATOR_REARM)?;
+    request.mark_replayed();
+    request.publish(monotonic_ns(), |r| r.fill(latch))?;
+    let until = monotonic_ns() + 200_000_000;
+    while monotonic_ns() < until {
+        step(session)?;
+        let now = monotonic_ns();
+        probe.status.drain(now, |_| {});
+        probe.commands.drain(now, |_| {});
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let after = status(session)?;
+    Ok(after.halt_latched == 1
+        && after.refused_rearms > before.refused_rearms
+        && after.last_refusal == Refusal::ReplayedSample as u32)
 }
