@@ -145,7 +145,7 @@ fn replayed_perception_reproduces_the_mode_sequence() {
         &replay_args(&live, &a.join("cell.mcap"), &not_for_replay),
     );
     third.wait_for(Duration::from_secs(120), "the ReplayedInput latch", |l| {
-        l.contains("halt latch: ReplayedInput").then_some(())
+        l.contains("FAULT HALT: ReplayedInput").then_some(())
     });
     third.signal(libc::SIGTERM);
     third.wait_exit(Duration::from_secs(120));

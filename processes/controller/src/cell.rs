@@ -94,8 +94,6 @@ pub struct CriticalCounts {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct ScrewApproachRun {
     hole: i32,
-    /// The row said Inserted at least once in this run (it may be occluded by the tool later).
-    inserted_seen: bool,
     converged: bool,
 }
 
@@ -141,6 +139,8 @@ pub struct CellController {
     /// The robot's fault-event count when it first applied our commands.
     robot_faults_seen: Option<u32>,
     tightened_mask: u64,
+    /// Bit i set: hole id i was seen holding an inserted screw (the tool may hide it later).
+    inserted_mask: u64,
     target_hole: i32,
     /// A step has produced a command (before that, only the measured state exists).
     commanded: bool,
@@ -173,6 +173,7 @@ impl CellController {
             seen: CriticalCounts::default(),
             robot_faults_seen: None,
             tightened_mask: 0,
+            inserted_mask: 0,
             target_hole: -1,
             commanded: false,
             sa: None,
@@ -386,6 +387,13 @@ impl CellController {
     /// The task of the supervisor's mode, or the halt when latched, without a target, or
     /// with a target refused.
     fn task(&mut self, input: &CellInputs) -> TaskCommand {
+        if let Some(t) = input.screws.fresh() {
+            for row in rows(t) {
+                if row.state == HoleState::Inserted as u32 && row.id < 64 {
+                    self.inserted_mask |= 1u64 << row.id;
+                }
+            }
+        }
         let mode = input.mode.fresh();
         self.target_hole = mode.map_or(-1, |m| m.target_hole);
         let wanted = match (self.latch, mode) {
@@ -411,10 +419,7 @@ impl CellController {
         let Some(table) = screws else {
             return TaskCommand::Halt;
         };
-        let Some(row) = table.holes[..table.hole_count as usize]
-            .iter()
-            .find(|h| h.id as i32 == hole)
-        else {
+        let Some(row) = rows(table).iter().find(|h| h.id as i32 == hole) else {
             // Not in the table (yet): perception, not a refusal.
             return TaskCommand::Halt;
         };
@@ -423,11 +428,11 @@ impl CellController {
             .filter(|r| r.hole == hole)
             .unwrap_or(ScrewApproachRun {
                 hole,
-                inserted_seen: false,
                 converged: false,
             });
         let b_x_s = Vector3::from(row.base_position);
-        let verdict = match holds_untightened_screw(row, self.tightened_mask, run.inserted_seen) {
+        let seen_inserted = hole < 64 && self.inserted_mask & (1u64 << hole) != 0;
+        let verdict = match holds_untightened_screw(row, self.tightened_mask, seen_inserted) {
             true => self.controller.params().target.check(&b_x_s),
             false => Err(Refusal::TargetNotAScrew),
         };
@@ -435,10 +440,7 @@ impl CellController {
             self.refuse_target(refusal, table.header.sequence);
             return TaskCommand::Halt;
         }
-        self.sa = Some(ScrewApproachRun {
-            inserted_seen: run.inserted_seen || row.state == HoleState::Inserted as u32,
-            ..run
-        });
+        self.sa = Some(run);
         TaskCommand::ScrewApproach { b_x_s }
     }
 
@@ -469,11 +471,17 @@ impl CellController {
         self.last_refusal = refusal;
     }
 
-    /// Keeps the SA and CT runs in step with the task chosen: anything but SA ends the SA run
-    /// (CT starts from it in the same tick); anything but CT interrupts a running CT; HA and
-    /// SA forget an interrupted one (a new SA re-anchors CT).
+    /// Keeps the SA and CT runs in step with the task chosen: HA or a latch ends the SA run
+    /// (the paper's halting keeps it: the arm stays where SA converged, and CT starts from
+    /// it); anything but CT interrupts a running CT; HA and SA forget an interrupted one (a
+    /// new SA re-anchors CT).
     fn note_task(&mut self, task: TaskCommand) {
-        if !matches!(task, TaskCommand::ScrewApproach { .. }) {
+        let keeps_sa = match task {
+            TaskCommand::ScrewApproach { .. } | TaskCommand::Tighten | TaskCommand::Retreat => true,
+            TaskCommand::Halt => self.latch.is_none(),
+            TaskCommand::HandApproach { .. } => false,
+        };
+        if !keeps_sa {
             self.sa = None;
         }
         self.ct = match (task, self.ct) {
@@ -556,6 +564,11 @@ fn measured_state(s: &RobotState) -> JointState {
         q_dot: s.q_dot.into(),
         q_ddot: Default::default(),
     }
+}
+
+/// The rows of a table (validation caps `hole_count` at the table's size).
+fn rows(table: &ScrewTable) -> &[shared_types::samples::Hole] {
+    &table.holes[..(table.hole_count as usize).min(table.holes.len())]
 }
 
 fn mode_of(task: TaskCommand) -> Mode {

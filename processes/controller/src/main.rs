@@ -215,6 +215,7 @@ fn run(args: Args) -> Result<()> {
         let terminate = shutdown.requested().is_some();
         let context = TickContext {
             now_ns: now,
+            deadline_ns: tick.deadline_ns,
             terminate,
             overrun: tick.wakeup_latency_ns > state_budget_ns,
         };

@@ -45,6 +45,10 @@ pub struct OutputPorts {
 pub struct TickOutputs {
     /// The tick's time [ns]; 0 before the first command.
     pub time_ns: u64,
+    /// The tick's deadline in the loop's schedule [ns]: the command's source time, so the
+    /// robot side can count the periods of motion between two commands (wake-up jitter and
+    /// the ticks the publishing thread missed do not blur it).
+    pub deadline_ns: u64,
     /// The joint command.
     pub command: RobotCommand,
     /// The status.
@@ -55,6 +59,7 @@ impl Default for TickOutputs {
     fn default() -> Self {
         TickOutputs {
             time_ns: 0,
+            deadline_ns: 0,
             command: bytemuck::Zeroable::zeroed(),
             status: bytemuck::Zeroable::zeroed(),
         }
@@ -65,7 +70,8 @@ impl OutputPorts {
     /// Publishes one tick's outputs (the publishing thread; allocates inside iceoryx2).
     pub fn publish(&mut self, out: &TickOutputs) -> Result<(), PublishError> {
         // The publisher stamps the headers after the fill.
-        self.command.publish(out.time_ns, |c| *c = out.command)?;
+        self.command
+            .publish(out.deadline_ns, |c| *c = out.command)?;
         self.status.publish(out.time_ns, |s| *s = out.status)?;
         Ok(())
     }
@@ -150,6 +156,8 @@ fn critical_counts(ports: &InputPorts) -> CriticalCounts {
 pub struct TickContext {
     /// The tick's time on the process's clock [ns].
     pub now_ns: u64,
+    /// The deadline the tick woke for [ns] (at or before `now_ns`).
+    pub deadline_ns: u64,
     /// SIGTERM or SIGINT arrived.
     pub terminate: bool,
     /// The loop woke later than the robot/state budget (real time only).
@@ -166,6 +174,7 @@ pub fn run_tick(
 ) -> TickOutcome {
     let TickContext {
         now_ns,
+        deadline_ns,
         terminate,
         overrun,
     } = tick;
@@ -192,6 +201,7 @@ pub fn run_tick(
     let outcome = cell.tick(&inputs, &mut out.command, &mut out.status);
     if outcome != TickOutcome::NoState {
         out.time_ns = now_ns;
+        out.deadline_ns = deadline_ns.min(now_ns);
         let status = &mut out.status;
         status.ticks = stats.ticks;
         status.overruns = stats.overruns;

@@ -54,6 +54,7 @@ fn a_republished_state_whose_source_time_stands_still_goes_stale() {
             .unwrap();
         let context = TickContext {
             now_ns: now,
+            deadline_ns: now,
             terminate: false,
             overrun: false,
         };
@@ -83,4 +84,150 @@ fn a_republished_state_whose_source_time_stands_still_goes_stale() {
         "frozen state latched {:.1} ms after its source time",
         age as f64 / 1e6
     );
+}
+
+/// The controller's ports and a `peers` node that plays the cell, armed in HA at the bench
+/// pose: the fixture of the tests below.
+struct Armed {
+    _iso: isolation::Isolated,
+    peers: CellNode,
+    state_out: cell_runtime::ports::Publisher<shared_types::samples::RobotState>,
+    mode_out: cell_runtime::ports::Publisher<shared_types::samples::SupervisorMode>,
+    skeleton_out: cell_runtime::ports::Publisher<shared_types::samples::KinectSkeleton>,
+    ports: InputPorts,
+    cell: CellController,
+    out: TickOutputs,
+    _node: CellNode,
+}
+
+impl Armed {
+    fn new(tag: &str) -> Armed {
+        let iso = isolation::Isolated::new(tag);
+        let node = CellNode::create("controller", &iso.ipc).unwrap();
+        let peers = CellNode::create("peers", &iso.ipc).unwrap();
+        let second = 1_000_000_000;
+        let ports = InputPorts {
+            state: node.latest(&streams::ROBOT_STATE, Some(second)).unwrap(),
+            mode: node
+                .latest(&streams::SUPERVISOR_MODE, Some(second))
+                .unwrap(),
+            screws: node.latest(&streams::VISION_SCREWS, None).unwrap(),
+            skeleton: node
+                .latest(&streams::KINECT_SKELETON, Some(second))
+                .unwrap(),
+            rearm: node.latest(&streams::OPERATOR_REARM, None).unwrap(),
+        };
+        let mut armed = Armed {
+            state_out: peers.publisher(&streams::ROBOT_STATE).unwrap(),
+            mode_out: peers.publisher(&streams::SUPERVISOR_MODE).unwrap(),
+            skeleton_out: peers.publisher(&streams::KINECT_SKELETON).unwrap(),
+            peers,
+            ports,
+            cell: CellController::new(ControllerParams::default()),
+            out: TickOutputs::default(),
+            _node: node,
+            _iso: iso,
+        };
+        armed.tick();
+        let mut rearm = armed.peers.publisher(&streams::OPERATOR_REARM).unwrap();
+        rearm
+            .publish(monotonic_ns(), |r| r.fill(HaltReason::AwaitingRearm))
+            .unwrap();
+        armed.tick();
+        assert_eq!(armed.cell.latch(), None, "armed");
+        armed
+    }
+
+    /// The peers publish (state at the last command, HA, a skeleton), then one tick runs.
+    fn tick(&mut self) {
+        let now = monotonic_ns();
+        let (q0, _, _) = cell_controller::bench::bench_scene();
+        let q = match self.out.time_ns {
+            0 => q0.into(),
+            _ => self.out.command.q,
+        };
+        self.state_out
+            .publish(now, |s| {
+                *s = bytemuck::Zeroable::zeroed();
+                s.q = q;
+                s.last_command_sequence = u64::MAX;
+            })
+            .unwrap();
+        self.mode_out.publish(now, ha).unwrap();
+        self.skeleton_out
+            .publish(now, |s| *s = bytemuck::Zeroable::zeroed())
+            .unwrap();
+        self.run();
+    }
+
+    fn run(&mut self) {
+        let now = monotonic_ns();
+        let context = TickContext {
+            now_ns: now,
+            deadline_ns: now,
+            terminate: false,
+            overrun: false,
+        };
+        run_tick(
+            &mut self.ports,
+            &mut self.cell,
+            &LoopStats::default(),
+            context,
+            &mut self.out,
+        );
+    }
+}
+
+fn ha(m: &mut shared_types::samples::SupervisorMode) {
+    *m = bytemuck::Zeroable::zeroed();
+    m.mode = Mode::HandApproach as u32;
+    m.hand_point = [0.2, -0.9, 0.35];
+    m.target_hole = -1;
+}
+
+/// Path 3: a second supervisor/mode publisher's sample (a valid HA towards another hand)
+/// latches in the tick it arrives in, so that tick runs the halt, never its task.
+#[test]
+fn a_second_publishers_sample_never_drives_the_tick_it_arrives_in() {
+    let mut a = Armed::new("sp");
+    for _ in 0..20 {
+        a.tick();
+    }
+    let mut rogue = a.peers.publisher(&streams::SUPERVISOR_MODE).unwrap();
+    rogue
+        .publish(monotonic_ns(), |m| {
+            ha(m);
+            m.hand_point = [-0.3, -0.9, 0.6];
+        })
+        .unwrap();
+    a.run();
+    assert_eq!(a.cell.latch(), Some(HaltReason::InvalidInput));
+    assert_eq!(a.out.status.mode, Mode::Halt as u32, "the tick halted");
+}
+
+/// Path 4: a skeleton publisher that restarts (the old one gone quiet for more than three
+/// periods, a new one appears) latches `PublisherRestarted`, with the real ports.
+#[test]
+fn a_restarted_skeleton_publisher_latches() {
+    let mut a = Armed::new("rs");
+    a.tick();
+    let quiet = 4 * streams::KINECT_SKELETON.spec.period_ns();
+    let restarted = a.peers.publisher(&streams::KINECT_SKELETON).unwrap();
+    let old = std::mem::replace(&mut a.skeleton_out, restarted);
+    drop(old);
+    std::thread::sleep(std::time::Duration::from_nanos(quiet));
+    a.tick();
+    assert_eq!(a.cell.latch(), Some(HaltReason::PublisherRestarted));
+}
+
+/// Path 6: a robot state flagged replayed latches `ReplayedInput` and is counted, with the
+/// real ports.
+#[test]
+fn a_replayed_robot_state_latches_and_is_counted() {
+    let mut a = Armed::new("rp");
+    a.tick();
+    a.state_out.mark_replayed();
+    a.tick();
+    assert_eq!(a.cell.latch(), Some(HaltReason::ReplayedInput));
+    assert_eq!(a.out.status.refused_replayed, 1);
 }

@@ -92,6 +92,7 @@ fn ten_thousand_rt_ticks_do_not_allocate() {
         let outcome = assert_no_alloc(|| {
             let tick = TickContext {
                 now_ns: now,
+                deadline_ns: now,
                 terminate: false,
                 overrun: false,
             };

@@ -373,6 +373,14 @@ pub struct ReadCounters {
     pub replayed: u64,
 }
 
+impl ReadCounters {
+    /// Samples rejected plus changes and restarts of the publisher: what a reader that does
+    /// not latch should at least report.
+    pub fn anomalies(&self) -> u64 {
+        self.invalid + self.out_of_order + self.publisher_changes + self.publisher_restarts
+    }
+}
+
 /// A new publisher that appears within this many nominal periods of the old one's last sample
 /// is a second publisher, not a restart (a restart takes a process start, far longer).
 pub const RESTART_PERIODS: u64 = 3;

@@ -130,19 +130,25 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
         });
-        // The runtime validates every frame (size, encoding, stride, finite q) and drops bad ones.
-        let invalid = images.counters().invalid;
-        if invalid > invalid_reported && invalid_warn.allow(now).is_some() {
+        // The runtime validates every frame (size, encoding, stride, finite q) and drops bad
+        // ones; vision has no latch, so it reports them, and changes or restarts of the camera.
+        let c = images.counters();
+        if c.anomalies() > invalid_reported && invalid_warn.allow(now).is_some() {
             let last = images
                 .last_rejection()
                 .map(|r| format!("{r:?}"))
                 .unwrap_or_default();
-            warn!("camera/image: {invalid} invalid frames dropped so far, the last: {last}");
+            warn!(
+                "camera/image: {} invalid frames dropped so far (the last: {last}), {} out of \
+                 order, {} publisher changes, {} restarts",
+                c.invalid, c.out_of_order, c.publisher_changes, c.publisher_restarts
+            );
             println!(
                 "{}",
-                serde_json::json!({ "event": "frames_rejected", "total": invalid, "last": last })
+                serde_json::json!({ "event": "frames_rejected", "total": c.invalid, "last": last,
+                    "publisher_changes": c.publisher_changes, "publisher_restarts": c.publisher_restarts })
             );
-            invalid_reported = invalid;
+            invalid_reported = c.anomalies();
         }
     }
     notify::stopping();

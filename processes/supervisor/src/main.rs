@@ -8,6 +8,7 @@ use cell_runtime::{
     clock::{Clock, Ticker},
     node::CellNode,
     ports::Inherited,
+    rate_limit::RateLimit,
     signals::Shutdown,
     sim_clock::Rank,
 };
@@ -56,6 +57,10 @@ fn run(args: Args) -> Result<()> {
     let mut supervisor = Supervisor::new(&config, clock.now_ns());
     let mut timer = Ticker::new(streams::SUPERVISOR_MODE.spec.period_ns());
     let mut inherited = Inherited::default();
+    // The supervisor has no latch (the controller halts on its inputs): it reports what its
+    // readers reject, and publisher changes and restarts, at most once a second.
+    let mut reported = [0u64; 3];
+    let mut report_limit = RateLimit::new(1_000_000_000);
     cell_runtime::notify::ready();
     while shutdown.requested().is_none() {
         let now = timer.wait(&mut clock)?.now_ns;
@@ -75,6 +80,23 @@ fn run(args: Args) -> Result<()> {
             screws_fresh,
             status: status.sample().filter(|_| status_fresh),
         };
+        let counts = [
+            ("kinect/skeleton", skeletons.counters()),
+            ("vision/screws", screws.counters()),
+            ("controller/status", status.counters()),
+        ];
+        for (i, (stream, c)) in counts.iter().enumerate() {
+            if c.anomalies() > reported[i] && report_limit.allow(now).is_some() {
+                tracing::warn!(
+                    "{stream}: {} invalid, {} out of order, {} publisher changes, {} restarts so far",
+                    c.invalid,
+                    c.out_of_order,
+                    c.publisher_changes,
+                    c.publisher_restarts
+                );
+                reported[i] = c.anomalies();
+            }
+        }
         for (stream, flags) in [
             (
                 "kinect/skeleton",

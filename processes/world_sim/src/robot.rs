@@ -24,8 +24,8 @@ pub struct JointCommand {
     pub sequence: u64,
     /// When it was published [ns, CLOCK_MONOTONIC]; the watchdog judges its age on this.
     pub publish_time_ns: u64,
-    /// The controller tick it was computed for [ns]: how much motion it covers since the last
-    /// one applied comes from this (a command sample can carry several ticks of motion when
+    /// The deadline of the controller tick it was computed for [ns]: how much motion it
+    /// covers since the last one applied comes from this (a command sample can carry several ticks of motion when
     /// the controller's publishing thread sent only the newest of them).
     pub source_time_ns: u64,
     /// Commanded positions [rad].

@@ -153,6 +153,11 @@ impl WorldSim {
     }
 
     /// Runs `periods` ticks (1, or more after the loop overran) ending at `now_ns`.
+    ///
+    /// The newest command was computed for a tick near `now_ns`: the robot takes it at the
+    /// first catch-up tick not earlier than its source time, and holds before that. (Applied
+    /// at the first catch-up tick and then extrapolated, it put the arm periods ahead of the
+    /// commands that followed, which then looked like a reversal past the velocity limit.)
     pub fn advance(
         &mut self,
         now_ns: u64,
@@ -160,9 +165,11 @@ impl WorldSim {
         periods: u64,
     ) -> WorldEvents {
         let mut events = WorldEvents::default();
+        let half = self.period_ns / 2;
         for k in (0..periods.max(1)).rev() {
             let t = now_ns.saturating_sub(k * self.period_ns);
-            let e = self.tick(t, command);
+            let early = k > 0 && command.is_some_and(|c| c.source_time_ns > t + half);
+            let e = self.step(t, command, !early);
             events.merge(e);
         }
         events
@@ -170,11 +177,26 @@ impl WorldSim {
 
     /// One 1 kHz tick at `now_ns`, given the newest valid command (however old).
     pub fn tick(&mut self, now_ns: u64, command: Option<&JointCommand>) -> WorldEvents {
+        self.step(now_ns, command, true)
+    }
+
+    /// A tick; the robot holds where it is when not `robot_due` (a catch-up tick before the
+    /// command's time).
+    fn step(
+        &mut self,
+        now_ns: u64,
+        command: Option<&JointCommand>,
+        robot_due: bool,
+    ) -> WorldEvents {
         let t0 = self.elapsed_s();
         self.ticks += 1;
         let t1 = self.elapsed_s();
+        let robot = match robot_due {
+            true => self.robot.tick(now_ns, command),
+            false => Default::default(),
+        };
         let mut events = WorldEvents {
-            robot: self.robot.tick(now_ns, command),
+            robot,
             ..Default::default()
         };
         self.hand = self.operator.hand(t1);
