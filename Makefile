@@ -19,9 +19,11 @@ build-release: deps
 	$(CARGO) build --release --workspace --bins
 
 # Unit and property tests run in debug (assert_no_alloc checks there); the integration tests
-# drive the release binaries, as a cell would run them.
+# drive the release binaries, as a cell would run them. Every test binary runs even when one
+# fails, and the last line sums them all (the full output stays in target/test.log).
 test: build build-release
-	ROBOTCELL_BIN_DIR=$(CURDIR)/$(RELEASE) $(CARGO) test --workspace
+	ROBOTCELL_BIN_DIR=$(CURDIR)/$(RELEASE) ./tools/test-summary.sh target/test.log \
+		$(CARGO) test --workspace --no-fail-fast
 
 # The paper's experiment: three screws touched one after another (deploy/scenarios).
 demo: build-release

@@ -1,7 +1,7 @@
 //! Issue 6: the paper's experiment end to end. `cell run` on three_screws.toml starts the
 //! real processes (world_sim, controller, supervisor, screw vision, camera and kinect sim
 //! sources), arms the controller once, and must touch 3 of 3 screws with no collision and
-//! every axis offset at or under 2 mm.
+//! every axis offset at or under 2 mm. Issue 17: the run leaves nothing in /dev/shm.
 
 use cell_integration::{run_scenario, shipped_config, Isolation};
 use std::time::Duration;
@@ -9,6 +9,7 @@ use std::time::Duration;
 #[test]
 fn three_screws_are_touched_without_collision() {
     let iso = Isolation::new("three");
+    assert_eq!(iso.shm_files(), Vec::<String>::new(), "a fresh prefix");
     let run = run_scenario(
         &iso,
         "three_screws",
@@ -37,4 +38,6 @@ fn three_screws_are_touched_without_collision() {
         "cell run exited with {}\n{log}",
         run.status
     );
+    // A one-shot run removes its own shared memory when it ends.
+    assert_eq!(iso.shm_files(), Vec::<String>::new(), "left in /dev/shm");
 }

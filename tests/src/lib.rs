@@ -57,6 +57,17 @@ impl Isolation {
         Isolation { dir, root, prefix }
     }
 
+    /// The files in /dev/shm that carry this test's prefix.
+    pub fn shm_files(&self) -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .map(|d| {
+                d.filter_map(|e| e.ok()?.file_name().into_string().ok())
+                    .filter(|n| n.starts_with(&self.prefix))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
     /// `--config FILE --iox-root ROOT --iox-prefix PREFIX`.
     pub fn cell_args(&self, config: &Path) -> Vec<String> {
         vec![

@@ -137,11 +137,16 @@ fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
             ticks = now;
             let l = shared.latch.load(Relaxed);
             if l != latch {
+                match HaltReason::from_wire(l) {
+                    Some(HaltReason::None) if latch != u32::MAX => {
+                        tracing::info!("re-armed; halt latch cleared")
+                    }
+                    Some(HaltReason::None) => {}
+                    reason => {
+                        tracing::warn!("halt latch: {:?}", reason.unwrap_or(HaltReason::None))
+                    }
+                }
                 latch = l;
-                tracing::warn!(
-                    "halt latch: {:?}",
-                    HaltReason::from_wire(l).unwrap_or(HaltReason::None)
-                );
             }
             let now_refused = shared.refused.each_ref().map(|a| a.load(Relaxed));
             if now_refused != refused {

@@ -300,6 +300,8 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
         records.push(record);
     }
     session.stop("campaign done");
+    drop(probe);
+    session.finish();
     let report = report(&scenario.scenario.name, args.seed, records, unexpected);
     std::fs::create_dir_all(&args.out)?;
     std::fs::write(

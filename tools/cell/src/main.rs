@@ -149,3 +149,68 @@ mod tests {
         walk(&Cli::command(), "");
     }
 }
+
+#[cfg(test)]
+mod help_examples {
+    use super::Cli;
+    use clap::{CommandFactory, Parser};
+
+    /// Every `cell ...` line of every `--help` example section, split into words (a trailing
+    /// `# comment` and anything after a shell `&&` or `|` dropped).
+    fn examples(cmd: &clap::Command, out: &mut Vec<(String, Vec<String>)>) {
+        if let Some(help) = cmd.get_after_help() {
+            for line in help.to_string().lines() {
+                let line = line.split(" #").next().unwrap_or("");
+                let line = line.split(" && ").next().unwrap_or("");
+                let line = line.split(" | ").next().unwrap_or("").trim();
+                if line.starts_with("cell ") {
+                    let words = line.split_whitespace().map(String::from).collect();
+                    out.push((line.to_string(), words));
+                }
+            }
+        }
+        for sub in cmd.get_subcommands() {
+            examples(sub, out);
+        }
+    }
+
+    /// Issue 17: `cell render`'s own example did not parse. Every example parses now.
+    #[test]
+    fn every_help_example_parses() {
+        let mut all = Vec::new();
+        examples(&Cli::command(), &mut all);
+        assert!(all.len() >= 20, "examples found: {}", all.len());
+        let failures: Vec<String> = all
+            .iter()
+            .filter_map(|(line, words)| {
+                Cli::try_parse_from(words)
+                    .err()
+                    .map(|e| format!("{line}\n  {}", e.to_string().lines().next().unwrap_or("")))
+            })
+            .collect();
+        assert!(
+            failures.is_empty(),
+            "examples that do not parse:\n{}",
+            failures.join("\n")
+        );
+    }
+
+    #[test]
+    fn render_takes_seven_comma_separated_values_with_negatives() {
+        let cli = Cli::try_parse_from([
+            "cell",
+            "render",
+            "--scenario",
+            "s.toml",
+            "--q",
+            "-0.8,0.6,0.4,-1.4,0.2,0.9,0",
+            "--out",
+            "f.png",
+        ])
+        .unwrap();
+        let super::Command::Render(args) = cli.command else {
+            panic!("not render")
+        };
+        assert_eq!(args.q_values().map(|q| q.len()), Some(7));
+    }
+}

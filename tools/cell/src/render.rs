@@ -16,7 +16,7 @@ pub struct RenderArgs {
     #[arg(long)]
     scenario: PathBuf,
     /// Joint positions [rad], seven comma-separated values (default: the scenario's start pose).
-    #[arg(long, value_delimiter = ',', num_args = 7)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     q: Option<Vec<f64>>,
     /// Holes with an inserted screw.
     #[arg(long, value_delimiter = ',')]
@@ -41,14 +41,25 @@ pub struct BenchRenderArgs {
     frames: usize,
 }
 
+#[cfg(test)]
+impl RenderArgs {
+    /// The `--q` values as given, if any.
+    pub fn q_values(&self) -> Option<&[f64]> {
+        self.q.as_deref()
+    }
+}
+
 /// Renders one frame.
 pub fn run(args: RenderArgs) -> Result<i32> {
     let scenario: Scenario = cell_runtime::config::load(&args.scenario)?;
     let config: CellConfig = cell_runtime::config::load(&args.config)?;
     let q: [f64; 7] = match args.q {
-        Some(q) => q
-            .try_into()
-            .map_err(|_| anyhow::anyhow!("--q needs exactly 7 values"))?,
+        Some(q) => {
+            let n = q.len();
+            q.try_into().map_err(|_| {
+                anyhow::anyhow!("--q needs exactly 7 comma-separated values, got {n}")
+            })?
+        }
         None => scenario.robot.start_q,
     };
     anyhow::ensure!(

@@ -120,6 +120,7 @@ pub struct Session {
     pub clock: Clock,
     drops_seen: Vec<(String, u32)>,
     participants_at_stop: Vec<cell_runtime::sim_clock::ParticipantInfo>,
+    ipc: IpcSettings,
 }
 
 impl Session {
@@ -189,7 +190,33 @@ impl Session {
             clock,
             drops_seen: Vec::new(),
             participants_at_stop: Vec::new(),
+            ipc: ipc.clone(),
         })
+    }
+
+    /// Ends a run the launcher started and stopped by itself: closes its own ports and
+    /// removes the cell's shared memory (its prefix's files and the simulated clock), so
+    /// one-shot runs leave nothing in /dev/shm. Call after [`Session::stop`].
+    pub fn finish(self) {
+        let Session {
+            ipc,
+            launcher,
+            node,
+            observer,
+            arm,
+            clock,
+            ..
+        } = self;
+        // The launcher's own ports and node go first.
+        drop((arm, observer, clock, node));
+        let say = |m: &str| launcher.say(m);
+        match cell_runtime::node::remove_shared_memory(&ipc) {
+            Ok(n) => say(&format!(
+                "removed {n} shared-memory files of prefix {}",
+                ipc.prefix
+            )),
+            Err(e) => say(&format!("could not clean up /dev/shm: {e}")),
+        }
     }
 
     /// The participants of the simulated clock and their wall-clock figures (as they were
@@ -432,7 +459,9 @@ pub fn run(args: RunArgs) -> Result<i32> {
         }
     }
     let Some(scenario) = scenario else {
-        return Ok(if session.failed() { 1 } else { 0 });
+        let failed = session.failed();
+        session.finish();
+        return Ok(if failed { 1 } else { 0 });
     };
     let summary = summary::Summary::new(
         &scenario.scenario.name,
@@ -455,11 +484,9 @@ pub fn run(args: RunArgs) -> Result<i32> {
         summary.final_offsets_mm,
         out.join("summary.json").display()
     ));
-    Ok(if summary.success() && !session.failed() {
-        0
-    } else {
-        1
-    })
+    let failed = session.failed();
+    session.finish();
+    Ok(if summary.success() && !failed { 0 } else { 1 })
 }
 
 /// The clock of a `cell run` or `cell calibrate`: `--clock`, else the config's (`[sim]
