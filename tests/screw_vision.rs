@@ -7,7 +7,7 @@ use cell_integration::{bin, event, is_running, workspace, Isolation, Proc};
 use cell_runtime::clock::monotonic_ns;
 use cell_runtime::node::{CellNode, IpcSettings};
 use cell_runtime::ports::{Latest, Publisher};
-use cell_screw_vision::eval::trajectory::{flange_facing, reach};
+use cell_vision_eval::trajectory::{flange_facing, reach};
 use shared_types::config::CellConfig;
 use shared_types::robot::Lwr4;
 use shared_types::samples::{

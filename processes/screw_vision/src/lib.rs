@@ -33,7 +33,6 @@
 
 pub mod detect;
 pub mod drift;
-pub mod eval;
 pub mod geometry;
 pub mod patch;
 #[cfg(test)]
@@ -51,8 +50,6 @@ use shared_types::samples::{
 };
 use shared_types::validate::{SampleError, Validate};
 use track::{Content, FrameContext, InsertionRule, Parts, Tracker};
-
-pub use eval::{bench_vision, eval_vision, EvalOptions, VisionBench, VisionEval};
 
 /// Why an image could not be processed.
 #[derive(Debug, thiserror::Error)]

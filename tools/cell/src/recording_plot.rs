@@ -2,7 +2,7 @@
 //! and what vision got wrong, on one time axis.
 
 use anyhow::{anyhow, Result};
-use cell_screw_vision::eval::recording::{InsertionEvent, RecordingEval};
+use cell_vision_eval::recording::{InsertionEvent, RecordingEval};
 use plotters::prelude::*;
 use std::path::Path;
 

@@ -65,11 +65,11 @@ pub fn eval(args: EvalVisionArgs) -> Result<i32> {
         let s: Scenario = cell_runtime::config::load(&path)?;
         scenarios.push((path.display().to_string(), s));
     }
-    let options = cell_screw_vision::EvalOptions {
+    let options = cell_vision_eval::EvalOptions {
         frames_per_scene: args.frames_per_scene,
         scenarios,
     };
-    let e = cell_screw_vision::eval_vision(&config, &options, &mut |p| {
+    let e = cell_vision_eval::eval_vision(&config, &options, &mut |p| {
         if p.frames_done % 30 == 0 || p.frames_done == p.frames_total {
             eprintln!(
                 "eval vision: {} {}/{}",
@@ -93,7 +93,7 @@ pub fn eval(args: EvalVisionArgs) -> Result<i32> {
 /// Runs the benchmark.
 pub fn bench(args: BenchVisionArgs) -> Result<i32> {
     let config: CellConfig = cell_runtime::config::load(&args.config)?;
-    let b = cell_screw_vision::bench_vision(&config, args.frames)?;
+    let b = cell_vision_eval::bench_vision(&config, args.frames)?;
     if args.json {
         println!(
             "{}",
@@ -132,7 +132,7 @@ pub struct EvalRecordingArgs {
 /// insertion.
 pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     use cell_recorder::read::{decode, for_each_raw, require_streams};
-    use cell_screw_vision::eval::recording::RecordingScore;
+    use cell_vision_eval::recording::RecordingScore;
     use shared_types::samples::{CameraImage, ControllerStatus, WorldTruth};
     use shared_types::streams::{CAMERA_IMAGE, CONTROLLER_STATUS, WORLD_TRUTH};
 

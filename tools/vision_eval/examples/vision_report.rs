@@ -2,11 +2,11 @@
 //! and `cell bench vision` will:
 //!
 //! ```sh
-//! cargo run --release -p cell_screw_vision --example vision_report -- 90 300 deploy/scenarios/*.toml
+//! cargo run --release -p cell_vision_eval --example vision_report -- 90 300 deploy/scenarios/*.toml
 //! ```
 //! Arguments: frames per scene (default 90), benchmark frames (default 300), scenario files.
 
-use cell_screw_vision::{bench_vision, eval_vision, EvalOptions};
+use cell_vision_eval::{bench_vision, eval_vision, EvalOptions};
 use shared_types::config::CellConfig;
 use shared_types::scenario::Scenario;
 

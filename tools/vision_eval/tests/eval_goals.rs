@@ -3,7 +3,7 @@
 //! insertions found within 2 frames, no false insertion, p99 position error <= 2 mm with true
 //! calibration. `cell eval vision` runs the full dataset (540 frames and more).
 
-use cell_screw_vision::{eval_vision, EvalOptions};
+use cell_vision_eval::{eval_vision, EvalOptions};
 use shared_types::config::CellConfig;
 
 fn config() -> CellConfig {

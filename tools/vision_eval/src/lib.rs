@@ -1,3 +1,6 @@
+//! Screw vision measured from the tool side (`cell eval`, `cell bench vision`), so the
+//! vision process links neither the renderer nor the scoring.
+//!
 //! Measurement on rendered frames: the labelled robustness dataset ([`eval_vision`]) and the
 //! per-frame speed benchmark ([`bench_vision`]). Frames come from `cell_camera`'s
 //! [`SimRenderer`], so both work from a fresh clone. (These two functions read the clock and
@@ -17,15 +20,24 @@ pub mod recording;
 pub mod scenes;
 pub mod trajectory;
 
-use crate::{ScrewVision, VisionError};
 use cell_camera::scene::{truth_from_scenario, TruthBuildError};
 use cell_camera::{RenderError, RenderSetup, SimRenderer};
+use cell_screw_vision::{ScrewVision, VisionError};
 use scenes::{frame_time, in_clear_view, truth_model, Scene};
 use shared_types::config::{CellConfig, ConfigError};
 use shared_types::samples::{encoding, CameraImage, HoleState, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::scenario::Scenario;
 
 pub use scenes::{builtin_scenes, file_scene};
+
+#[cfg(test)]
+mod tests_config {
+    /// `deploy/config/cell.toml`.
+    pub fn cell_config() -> shared_types::config::CellConfig {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/config/cell.toml");
+        toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    }
+}
 
 /// Why an evaluation or benchmark could not run.
 #[derive(Debug, thiserror::Error)]
@@ -316,7 +328,10 @@ impl SceneLabels {
     ) {
         for t in vision.tracker().holes() {
             let id = t.id.unwrap_or_default();
-            let inserted = matches!(t.content, crate::track::Content::Inserted { .. });
+            let inserted = matches!(
+                t.content,
+                cell_screw_vision::track::Content::Inserted { .. }
+            );
             if !inserted || self.counted.contains(&id) {
                 continue;
             }
@@ -438,9 +453,9 @@ fn percentile(values: &mut [f64], p: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::ToolHull;
-    use crate::testing::cell_config;
-    use crate::track::Content;
+    use crate::tests_config::cell_config;
+    use cell_screw_vision::geometry::ToolHull;
+    use cell_screw_vision::track::Content;
 
     fn scene(name: &str, frames: usize) -> Scene {
         let scenes = builtin_scenes(&cell_config(), frames).unwrap();

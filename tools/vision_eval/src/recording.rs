@@ -11,8 +11,8 @@
 //! tightened a hole its vision had wrongly flagged, the replay cannot see a later real screw in
 //! that hole either, and reports it missed.
 
-use crate::track::Content;
-use crate::{ScrewVision, VisionError};
+use cell_screw_vision::track::Content;
+use cell_screw_vision::{ScrewVision, VisionError};
 use nalgebra::Vector3;
 use shared_types::samples::{CameraImage, HoleState, WorldTruth};
 
@@ -188,7 +188,7 @@ fn nearest(holes: &[shared_types::samples::TruthHole], p: &Vector3<f64>) -> Opti
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing::cell_config;
+    use crate::tests_config::cell_config;
     use shared_types::samples::{encoding, TruthHole, IMAGE_HEIGHT, IMAGE_WIDTH};
 
     fn black_image(sequence: u64) -> Box<CameraImage> {

@@ -5,10 +5,10 @@
 //! with the truth the renderer draws (a [`Scenario`]), a smooth joint-space sweep of the camera
 //! over the flank, and screws inserted at known frames into holes the camera sees.
 
-use super::trajectory::{flange_facing, reach, SineSweep, SEED_Q};
-use super::EvalError;
-use crate::geometry::{CameraModel, ToolHull};
-use crate::track::{spot_of, Parts};
+use crate::trajectory::{flange_facing, reach, SineSweep, SEED_Q};
+use crate::EvalError;
+use cell_screw_vision::geometry::{CameraModel, ToolHull};
+use cell_screw_vision::track::{spot_of, Parts};
 use nalgebra::{Rotation3, Vector3};
 use shared_types::config::{CellConfig, PoseConfig};
 use shared_types::robot::Lwr4;
