@@ -449,24 +449,12 @@ mod tests {
     fn a_feasible_command_stream_is_followed_exactly() {
         let l = JointLimits::lwr4();
         let mut robot = RobotSim::new(RobotSimParams::lwr4(BUDGET_NS), &start());
-        // Accelerate every joint at 90 % of its limit to half its velocity limit, then cruise.
-        let dt = 1e-3;
-        let (mut q, mut v) = (start(), JointVector::zeros());
-        for k in 1..=600u64 {
-            let a = JointVector::from_fn(|i, _| {
-                let step = 0.9 * l.a_max[i] * dt;
-                (0.5 * l.v_max[i] - v[i]).clamp(-step, step) / dt
-            });
-            v += a * dt;
-            q += v * dt;
-            let mut c = command(k, k * TICK_NS, q, v);
-            c.q_ddot = a;
-            let ev = robot.tick(k * TICK_NS, Some(&c));
-            assert_eq!(ev.violation, None, "tick {k}");
-            assert!((robot.q() - q).amax() < 1e-12, "tick {k}");
-            assert!((robot.q_dot() - v).amax() < 1e-12, "tick {k}");
-            assert_eq!(robot.status(), 0);
-        }
+        // Every joint accelerates at 90 % of its limit to half its velocity limit, then
+        // cruises; each tick is followed exactly.
+        let (_, q, v) = accelerate(&mut robot, 0.5, 600);
+        assert!((robot.q() - q).amax() < 1e-12);
+        assert!((robot.q_dot() - v).amax() < 1e-12);
+        assert_eq!(robot.status(), 0);
         assert!(
             (v - l.v_max * 0.5).amax() < 1e-12,
             "reached the cruise velocity"
@@ -509,6 +497,9 @@ mod tests {
             c.q_ddot = a;
             let ev = robot.tick(k * TICK_NS, Some(&c));
             assert_eq!(ev.violation, None, "tick {k}");
+            assert!((robot.q() - q).amax() < 1e-12, "tick {k}: followed exactly");
+            assert!((robot.q_dot() - v).amax() < 1e-12, "tick {k}");
+            assert_eq!(robot.status(), 0, "tick {k}");
         }
         (ticks, q, v)
     }

@@ -807,14 +807,7 @@ fn replayed_rearm_refused(session: &mut Session, probe: &mut Probe) -> Result<bo
     let mut request = session.node.publisher(&streams::OPERATOR_REARM)?;
     request.mark_replayed();
     request.publish(monotonic_ns(), |r| r.fill(latch))?;
-    let until = monotonic_ns() + 200_000_000;
-    while monotonic_ns() < until {
-        step(session)?;
-        let now = monotonic_ns();
-        probe.status.drain(now, |_| {});
-        probe.commands.drain(now, |_| {});
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    idle(session, probe, 0.2)?;
     let after = status(session)?;
     Ok(after.halt_latched == 1
         && after.refused_rearms > before.refused_rearms
