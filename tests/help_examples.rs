@@ -1,0 +1,65 @@
+//! Issue 17: every example in every binary's `--help` parses. Each example line is run with
+//! `--help` appended: clap reads every argument before it, so a value it cannot take (the
+//! old `cell render --q` list, say) fails, and nothing else runs. `cell`'s subcommands are
+//! checked in-process by `tools/cell`'s `every_help_example_parses`.
+
+use cell_integration::bin;
+use std::process::Command;
+
+const BINARIES: [&str; 7] = [
+    "cell",
+    "cell-camera",
+    "cell-controller",
+    "cell-kinect",
+    "cell-screw-vision",
+    "cell-supervisor",
+    "cell-world-sim",
+];
+
+/// The example lines of `name --help` that call `name`, split into arguments (a trailing
+/// `# comment` and anything after a shell `&&` or `|` dropped; quotes removed).
+fn examples(name: &str) -> Vec<Vec<String>> {
+    let out = Command::new(bin(name)).arg("--help").output().unwrap();
+    assert!(out.status.success(), "{name} --help failed");
+    let help = String::from_utf8_lossy(&out.stdout).into_owned();
+    help.lines()
+        .map(|l| l.split(" #").next().unwrap_or(""))
+        .map(|l| l.split(" && ").next().unwrap_or(""))
+        .map(|l| l.split(" | ").next().unwrap_or("").trim())
+        .filter(|l| l.starts_with(&format!("{name} ")))
+        .map(|l| {
+            l.split_whitespace()
+                .skip(1)
+                .map(|w| w.trim_matches('\'').to_string())
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn every_binarys_help_examples_parse() {
+    let mut checked = 0;
+    let mut failures = Vec::new();
+    for name in BINARIES {
+        let found = examples(name);
+        assert!(!found.is_empty(), "{name} --help has no example");
+        for args in found {
+            let out = Command::new(bin(name))
+                .args(&args)
+                .arg("--help")
+                .output()
+                .unwrap();
+            checked += 1;
+            if !out.status.success() {
+                let err = String::from_utf8_lossy(&out.stderr);
+                failures.push(format!("{name} {}: {}", args.join(" "), err.trim()));
+            }
+        }
+    }
+    println!("{checked} examples parse");
+    assert!(
+        failures.is_empty(),
+        "examples that do not parse:\n{}",
+        failures.join("\n")
+    );
+}
