@@ -159,6 +159,9 @@ pub struct RobotSim {
     applied_sequence: Option<u64>,
     /// The source time of the last command applied.
     applied_source_ns: Option<u64>,
+    /// The position of the last command applied and followed (None after a clamped command,
+    /// a stop or a resume): a command's implied velocity is judged from it.
+    applied_q: Option<JointVector>,
     /// Ticks the current command has already been applied (it is extrapolated when repeated).
     repeats: u32,
 }
@@ -176,6 +179,7 @@ impl RobotSim {
             last_sequence: None,
             applied_sequence: None,
             applied_source_ns: None,
+            applied_q: None,
             repeats: 0,
         }
     }
@@ -254,11 +258,17 @@ impl RobotSim {
             }
             self.authority = Authority::Following;
             events.resumed = true;
+            // A resumed link starts afresh: its first command is judged from where the arm is.
+            (self.applied_q, self.applied_source_ns) = (None, None);
         }
+        let mut clamped = false;
         if new {
             self.repeats = 0;
             match self.violation(c) {
-                Some(v) => self.flag(v, &mut events),
+                Some(v) => {
+                    self.flag(v, &mut events);
+                    clamped = true;
+                }
                 None => self.violation_latched = false,
             }
         } else {
@@ -267,6 +277,11 @@ impl RobotSim {
         self.follow(c);
         self.applied_sequence = Some(c.sequence);
         self.applied_source_ns = Some(c.source_time_ns);
+        // A command the arm could not follow is no reference for the next one: judge that
+        // from where the arm is.
+        self.applied_q = (!clamped)
+            .then_some(c.q)
+            .or(self.applied_q.filter(|_| !new));
         events
     }
 
@@ -317,8 +332,12 @@ impl RobotSim {
             _ => 1.0,
         };
         let dt = self.params.period_s * periods;
+        // From the last command, not from the measured state: catch-up ticks and the bridging
+        // of a late command move the measured state in ways the controller never asked for,
+        // and a command is judged by what it asks.
+        let from = self.applied_q.unwrap_or(self.q);
         (0..JOINTS).find_map(|i| {
-            let implied = (c.q[i] - self.q[i]) / dt;
+            let implied = (c.q[i] - from[i]) / dt;
             let v_slack = self.params.implied_velocity_slack(i);
             let checks = [
                 (LimitKind::Position, c.q[i], l.q_min[i], l.q_max[i]),
@@ -519,6 +538,23 @@ mod tests {
         c.q += v * 2e-3;
         let ev = robot.tick((k + 3) * TICK_NS, Some(&c));
         assert_eq!(ev.violation.map(|x| x.kind), Some(LimitKind::Velocity));
+    }
+
+    #[test]
+    fn a_command_after_a_bridged_gap_is_judged_from_the_last_command() {
+        let mut robot = RobotSim::new(RobotSimParams::lwr4(BUDGET_NS), &start());
+        let (k, q, v) = accelerate(&mut robot, 0.5, 600);
+        // The controller is late: four ticks bridge its last command at its velocity, so the
+        // arm runs four periods ahead of it.
+        let last = command(k, k * TICK_NS, q, v);
+        for extra in 1..=4 {
+            robot.tick((k + extra) * TICK_NS, Some(&last));
+        }
+        // Its next command is one period on from the last: no violation, although the arm
+        // measured is now ahead of it.
+        let next = command(k + 1, (k + 1) * TICK_NS, q + v * 1e-3, v);
+        let ev = robot.tick((k + 5) * TICK_NS, Some(&next));
+        assert_eq!(ev.violation, None);
     }
 
     #[test]
