@@ -16,24 +16,11 @@ const BINARIES: [&str; 7] = [
     "cell-world-sim",
 ];
 
-/// The example lines of `name --help` that call `name`, split into arguments (a trailing
-/// `# comment` and anything after a shell `&&` or `|` dropped; quotes removed).
+/// The example lines of `name --help` that call `name`, as arguments.
 fn examples(name: &str) -> Vec<Vec<String>> {
     let out = Command::new(bin(name)).arg("--help").output().unwrap();
     assert!(out.status.success(), "{name} --help failed");
-    let help = String::from_utf8_lossy(&out.stdout).into_owned();
-    help.lines()
-        .map(|l| l.split(" #").next().unwrap_or(""))
-        .map(|l| l.split(" && ").next().unwrap_or(""))
-        .map(|l| l.split(" | ").next().unwrap_or("").trim())
-        .filter(|l| l.starts_with(&format!("{name} ")))
-        .map(|l| {
-            l.split_whitespace()
-                .skip(1)
-                .map(|w| w.trim_matches('\'').to_string())
-                .collect()
-        })
-        .collect()
+    cell_runtime::cli::help_examples(&String::from_utf8_lossy(&out.stdout), name)
 }
 
 #[test]

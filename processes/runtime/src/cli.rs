@@ -109,3 +109,22 @@ pub fn process_main(
         }
     }
 }
+
+/// The example command lines of a `--help` text that call `program`, each split into its
+/// arguments (the program name left out): a trailing `# comment` and anything after a shell
+/// `&&` or `|` dropped, single quotes removed. The tests of every help example use it.
+pub fn help_examples(help: &str, program: &str) -> Vec<Vec<String>> {
+    let call = format!("{program} ");
+    help.lines()
+        .map(|l| l.split(" #").next().unwrap_or(""))
+        .map(|l| l.split(" && ").next().unwrap_or(""))
+        .map(|l| l.split(" | ").next().unwrap_or("").trim())
+        .filter(|l| l.starts_with(&call))
+        .map(|l| {
+            l.split_whitespace()
+                .skip(1)
+                .map(|w| w.trim_matches('\'').to_string())
+                .collect()
+        })
+        .collect()
+}

@@ -155,18 +155,12 @@ mod help_examples {
     use super::Cli;
     use clap::{CommandFactory, Parser};
 
-    /// Every `cell ...` line of every `--help` example section, split into words (a trailing
-    /// `# comment` and anything after a shell `&&` or `|` dropped).
+    /// Every `cell ...` line of every `--help` example section: the line, and its words.
     fn examples(cmd: &clap::Command, out: &mut Vec<(String, Vec<String>)>) {
         if let Some(help) = cmd.get_after_help() {
-            for line in help.to_string().lines() {
-                let line = line.split(" #").next().unwrap_or("");
-                let line = line.split(" && ").next().unwrap_or("");
-                let line = line.split(" | ").next().unwrap_or("").trim();
-                if line.starts_with("cell ") {
-                    let words = line.split_whitespace().map(String::from).collect();
-                    out.push((line.to_string(), words));
-                }
+            for args in cell_runtime::cli::help_examples(&help.to_string(), "cell") {
+                let words: Vec<String> = std::iter::once("cell".to_string()).chain(args).collect();
+                out.push((words.join(" "), words));
             }
         }
         for sub in cmd.get_subcommands() {
