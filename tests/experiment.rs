@@ -1,7 +1,8 @@
 //! Issue 6: the paper's experiment end to end. `cell run` on three_screws.toml starts the
 //! real processes (world_sim, controller, supervisor, screw vision, camera and kinect sim
 //! sources), arms the controller once, and must touch 3 of 3 screws with no collision and
-//! every axis offset at or under 2 mm. Issue 17: the run leaves nothing in /dev/shm.
+//! every axis offset at or under 2 mm. Issue 17: the run leaves nothing in /dev/shm, and the
+//! cell serves screws the camera never saw go in (screws_in_place.toml).
 
 use cell_integration::{run_scenario, shipped_config, Isolation};
 use std::time::Duration;
@@ -40,4 +41,32 @@ fn three_screws_are_touched_without_collision() {
     );
     // A one-shot run removes its own shared memory when it ends.
     assert_eq!(iso.shm_files(), Vec::<String>::new(), "left in /dev/shm");
+}
+
+/// Issue 17: hole 6 holds a screw before the start, and hole 4 gets one while the arm works at
+/// the far end of the grid; both are served, with the rest of the script.
+#[test]
+fn screws_the_camera_did_not_see_go_in_are_served() {
+    let iso = Isolation::new("inplace");
+    let run = run_scenario(
+        &iso,
+        "screws_in_place",
+        &shipped_config(),
+        Duration::from_secs(600),
+    );
+    let summary = &run.summary;
+    assert_eq!(summary["screws_total"], 4, "{summary}");
+    run.assert_all_touched(4, 2.0);
+    let touched: Vec<u64> = summary["touched_holes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| h.as_u64().unwrap())
+        .collect();
+    for hole in [6, 4] {
+        assert!(touched.contains(&hole), "hole {hole} not served: {summary}");
+    }
+    // The screw in place is found at the first images, before any hand shows up.
+    assert_eq!(touched[0], 6, "{summary}");
+    assert!(run.status.success(), "cell run exited with {}", run.status);
 }

@@ -158,12 +158,20 @@ pub struct OperatorSection {
     /// The insertions, in time order.
     #[serde(rename = "insert")]
     pub insertions: Vec<Insertion>,
+    /// Holes that hold an untightened screw before the start (put in before the arm looked).
+    #[serde(default)]
+    pub in_place: Vec<u32>,
 }
 
 impl OperatorSection {
     /// When the screw of insertion `i` goes in [s].
     pub fn insertion_time(&self, i: usize) -> f64 {
         self.insertions[i].at_s + self.move_s + self.dwell_s / 2.0
+    }
+
+    /// Screws the cell has to serve: those in place at the start and those inserted.
+    pub fn screw_count(&self) -> usize {
+        self.in_place.len() + self.insertions.len()
     }
 }
 
@@ -271,22 +279,32 @@ impl Scenario {
         check_number("operator.hand_standoff_m", o.hand_standoff_m, 0.0, 0.3)?;
         check_number("operator.move_s", o.move_s, 0.1, 30.0)?;
         check_number("operator.dwell_s", o.dwell_s, 0.0, 30.0)?;
-        if o.insertions.is_empty() {
+        if o.screw_count() == 0 {
             return Err(ConfigError::new(
                 "operator.insert",
-                "the script inserts no screw",
+                "the script inserts no screw and none is in place",
             ));
+        }
+        for (i, &hole) in o.in_place.iter().enumerate() {
+            let key = format!("operator.in_place[{i}]");
+            self.check_hole(&key, hole)?;
+            if o.in_place[..i].contains(&hole) {
+                return Err(ConfigError::new(
+                    key,
+                    format!("hole {hole} is listed twice"),
+                ));
+            }
         }
         let mut previous_end = f64::NEG_INFINITY;
         for (i, ins) in o.insertions.iter().enumerate() {
             let key = format!("operator.insert[{i}]");
-            if ins.hole as usize >= self.flank.hole_count() {
+            self.check_hole(&format!("{key}.hole"), ins.hole)?;
+            if o.in_place.contains(&ins.hole) {
                 return Err(ConfigError::new(
                     format!("{key}.hole"),
                     format!(
-                        "hole {} does not exist; the grid has {}",
-                        ins.hole,
-                        self.flank.hole_count()
+                        "hole {} already holds a screw (operator.in_place)",
+                        ins.hole
                     ),
                 ));
             }
@@ -309,6 +327,17 @@ impl Scenario {
                 ));
             }
             previous_end = ins.at_s + 2.0 * o.move_s + o.dwell_s;
+        }
+        Ok(())
+    }
+
+    fn check_hole(&self, key: &str, hole: u32) -> Result<(), ConfigError> {
+        let n = self.flank.hole_count();
+        if hole as usize >= n {
+            return Err(ConfigError::new(
+                key,
+                format!("hole {hole} does not exist; the grid has {n}"),
+            ));
         }
         Ok(())
     }
@@ -350,5 +379,34 @@ mod tests {
         f = flank();
         f.rows = 11;
         assert_eq!(f.check("flank").unwrap_err().key, "flank.rows");
+    }
+
+    fn three_screws() -> Scenario {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/scenarios/three_screws.toml"
+        );
+        toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn screws_in_place_are_checked_and_counted() {
+        let mut s = three_screws();
+        assert_eq!(s.operator.screw_count(), 3);
+        s.operator.in_place = vec![1, 5];
+        assert!(s.check("").is_ok());
+        assert_eq!(s.operator.screw_count(), 5);
+        s.operator.in_place = vec![1, 1];
+        assert_eq!(s.check("").unwrap_err().key, "operator.in_place[1]");
+        s.operator.in_place = vec![6];
+        assert_eq!(s.check("").unwrap_err().key, "operator.in_place[0]");
+        // Hole 4 is the first insertion's.
+        s.operator.in_place = vec![4];
+        assert_eq!(s.check("").unwrap_err().key, "operator.insert[0].hole");
+        s.operator.in_place = vec![1];
+        s.operator.insertions.clear();
+        assert!(s.check("").is_ok(), "a screw in place is work enough");
+        s.operator.in_place.clear();
+        assert_eq!(s.check("").unwrap_err().key, "operator.insert");
     }
 }

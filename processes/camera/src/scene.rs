@@ -99,6 +99,7 @@ pub fn reference_scenario() -> Scenario {
             move_s: 1.5,
             dwell_s: 2.0,
             insertions: vec![Insertion { hole: 1, at_s: 1.0 }],
+            in_place: Vec::new(),
         },
         noise: NoiseSection {
             kinect_sigma_m: 0.015,

@@ -221,18 +221,24 @@ impl Patch {
     }
 
     fn measure_level(&self) -> f64 {
-        let (mut hole, mut nh, mut flank, mut nf) = (0.0f64, 0u32, 0.0f64, 0u32);
+        let (mut hole, mut nh) = (0.0f64, 0u32);
+        let mut flank = [0.0f32; PATCH_SIDE * PATCH_SIDE];
+        let mut nf = 0;
         for (i, (&v, &reach)) in self.samples.iter().zip(&self.reach).enumerate() {
             let (x, y) = ((i % PATCH_SIDE) as f64, (i / PATCH_SIDE) as f64);
             if (x - self.hole.0).hypot(y - self.hole.1) <= self.hole_radius {
                 hole += v as f64;
                 nh += 1;
             } else if reach >= 1.6 {
-                flank += v as f64;
+                flank[nf] = v;
                 nf += 1;
             }
         }
-        let flank = flank / nf.max(1) as f64;
+        // The median: the tool or a neighbouring hole at the patch's edge does not move it.
+        let flank = match nf {
+            0 => 0.0,
+            _ => *flank[..nf].select_nth_unstable_by(nf / 2, f32::total_cmp).1 as f64,
+        };
         if nh == 0 || flank <= 0.5 {
             return 1.0; // nothing to tell
         }

@@ -21,6 +21,11 @@
 //!   A hole that reappears (from occlusion or from outside the image) is compared with its
 //!   last empty look, but only where the detector could have found it: near the image border
 //!   an empty hole goes undetected too.
+//! - **A screw already in place** when its hole is first judged has no empty look of its own
+//!   to compare with. It is compared with its peers instead: the other empty holes judged in
+//!   the same image (or, when it is alone, in the last image that had any). A hole clearly
+//!   brighter than they are, in two consecutive images, holds a screw. With no peer ever seen
+//!   the first look is taken as empty (a miss, never a false insertion).
 //! - **Position.** An empty hole's position follows its detections; once a screw is in, the
 //!   screw spoils the blob, so the position is frozen and the image point is predicted from it.
 
@@ -84,14 +89,34 @@ impl InsertionRule {
     fn much_brighter(&self, reference: f64, now: f64) -> bool {
         now - reference >= 4.0 * self.min_brightening * (1.0 - reference).max(0.1)
     }
+
+    /// Twice the rise, half the tip's area fraction: against other holes of the same image,
+    /// whose levels differ from this hole's by viewing angle and blur but not by lighting or
+    /// calibration (a different viewpoint is what [`Self::much_brighter`] allows for).
+    fn brighter_than_peers(&self, peers: f64, now: f64) -> bool {
+        now - peers >= 2.0 * self.min_brightening * (1.0 - peers).max(0.1)
+    }
+}
+
+/// What a suspected change is measured against.
+// Inline in its track like the `Option<Patch>` it replaced: boxing it would allocate per frame.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Baseline {
+    /// The patch of the image before the change.
+    Previous(Patch),
+    /// The hole's last empty look, from another viewpoint.
+    LastEmpty,
+    /// The level of the empty holes around it (a hole judged for the first time).
+    Peers,
 }
 
 /// A change seen once, waiting for the next image to confirm it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Suspect {
-    /// The patch from before the change, if the change was seen between two images.
-    reference: Option<Patch>,
-    /// The hole level before the change.
+    /// What the change is measured against.
+    baseline: Baseline,
+    /// The level before the change (or of the peers).
     level: f64,
 }
 
@@ -123,6 +148,11 @@ pub struct Track {
     /// Back in view and not yet compared with its last empty look where it could have been
     /// detected.
     returning: bool,
+    /// A fresh look in this image (the first where it could have been detected, ever or since
+    /// it came back): waits for the comparisons at the end of the image.
+    fresh_look: bool,
+    /// Judged in this image.
+    judged: bool,
     suspect: Option<Suspect>,
     hits: u32,
     matched: bool,
@@ -143,6 +173,8 @@ impl Track {
             previous: None,
             empty_level: None,
             returning: false,
+            fresh_look: false,
+            judged: false,
             suspect: None,
             hits: 1,
             matched: true,
@@ -195,6 +227,10 @@ pub struct Tracker {
     fit_pairs: Vec<(Vector3<f64>, Vector3<f64>)>,
     /// Scratch for the drift fit's medians.
     fit_scratch: [Vec<f64>; 3],
+    /// Scratch for the peers' levels.
+    peer_levels: Vec<f64>,
+    /// The empty holes' level in the last image that judged any.
+    peer_level: Option<f64>,
     patch: Patch,
 }
 
@@ -211,6 +247,8 @@ impl Tracker {
             drift: ViewDrift::default(),
             fit_pairs: Vec::with_capacity(MAX_TRACKS),
             fit_scratch: std::array::from_fn(|_| Vec::with_capacity(MAX_TRACKS)),
+            peer_levels: Vec::with_capacity(MAX_TRACKS),
+            peer_level: None,
             patch: Patch::default(),
         }
     }
@@ -229,6 +267,7 @@ impl Tracker {
         for i in 0..self.tracks.len() {
             self.refresh(i, ctx);
         }
+        self.judge_fresh_looks();
         for t in self.tracks.iter_mut() {
             if let Some(id) = t.id {
                 if id < 64 && ctx.tightened_mask & (1 << id) != 0 {
@@ -313,9 +352,55 @@ impl Tracker {
         }
     }
 
+    /// Fresh looks against the hole's last empty look and against its peers: the lower
+    /// median level of the empty holes of this image that were judged empty before and are
+    /// no fresh look themselves, or, with none, the last image's. Before any such image (the
+    /// first images of a run, where every hole is fresh) it is the lower median of every
+    /// empty hole judged, when there are two or more: a screw only brightens a hole, so the
+    /// screws are the minority it skips.
+    fn judge_fresh_looks(&mut self) {
+        let empty = |t: &&Track| t.judged && t.content == Content::Empty;
+        self.peer_levels.clear();
+        self.peer_levels.extend(
+            self.tracks
+                .iter()
+                .filter(empty)
+                .filter(|t| t.empty_level.is_some() && !t.fresh_look)
+                .map(|t| t.level),
+        );
+        if self.peer_levels.is_empty() && self.peer_level.is_none() {
+            self.peer_levels
+                .extend(self.tracks.iter().filter(empty).map(|t| t.level));
+            if self.peer_levels.len() < 2 {
+                self.peer_levels.clear();
+            }
+        }
+        if !self.peer_levels.is_empty() {
+            self.peer_levels.sort_unstable_by(f64::total_cmp);
+            self.peer_level = Some(self.peer_levels[(self.peer_levels.len() - 1) / 2]);
+        }
+        let rule = &self.rule;
+        for t in self.tracks.iter_mut().filter(|t| t.fresh_look) {
+            t.fresh_look = false;
+            let own = t
+                .empty_level
+                .filter(|&e| rule.much_brighter(e, t.level))
+                .map(|e| (Baseline::LastEmpty, e));
+            let peers = self
+                .peer_level
+                .filter(|&p| rule.brighter_than_peers(p, t.level))
+                .map(|p| (Baseline::Peers, p));
+            match own.or(peers) {
+                Some((baseline, level)) => t.suspect = Some(Suspect { baseline, level }),
+                None => t.empty_level = Some(t.level),
+            }
+        }
+    }
+
     /// Image point, occlusion, correlation and insertion of track `i` in this image.
     fn refresh(&mut self, i: usize, ctx: &FrameContext<'_>) {
         let t = &mut self.tracks[i];
+        t.judged = false;
         let Some((spot, footprint)) = locate(&t.base_position, &self.parts, ctx.view) else {
             forget_look(t); // out of view: keep the last state
             return;
@@ -369,6 +454,7 @@ fn forget_look(t: &mut Track) {
 fn judge(t: &mut Track, now: &Patch, rule: &InsertionRule, sequence: u64, detectable: bool) {
     let level = now.hole_level();
     t.level = level;
+    t.judged = true;
     t.correlation = t.previous.as_ref().map_or(1.0, |p| p.ncc(now));
     t.returning |= t.previous.is_none();
     if t.content == Content::Empty {
@@ -379,34 +465,30 @@ fn judge(t: &mut Track, now: &Patch, rule: &InsertionRule, sequence: u64, detect
                 }
                 None
             }
-            None => suspect(t, level, detectable, rule),
+            None => changed_since_previous(t, level, rule),
         };
         // Only a look where an empty hole would have been detected is a reference: near the
-        // border a screw may already be in a hole that came into view.
+        // border a screw may already be in a hole that came into view. A fresh look waits for
+        // the comparisons at the end of the image ([`Tracker::judge_fresh_looks`]).
         if t.content == Content::Empty && t.suspect.is_none() && detectable {
-            t.empty_level = Some(level);
+            if t.returning || t.empty_level.is_none() {
+                t.fresh_look = true;
+            } else {
+                t.empty_level = Some(level);
+            }
         }
     }
     t.returning &= !detectable;
     t.previous = Some(*now);
 }
 
-/// A first sign of a screw: for a hole back in view, at its first look where it could have
-/// been detected, it is much brighter than at its last empty look; otherwise, the NCC with
-/// the previous image dropped and the region got brighter.
-fn suspect(t: &Track, level: f64, detectable: bool, rule: &InsertionRule) -> Option<Suspect> {
-    if let (true, true, Some(empty)) = (t.returning, detectable, t.empty_level) {
-        if rule.much_brighter(empty, level) {
-            return Some(Suspect {
-                reference: None,
-                level: empty,
-            });
-        }
-    }
+/// A first sign of a screw between two images: the NCC with the previous image dropped and
+/// the region got brighter.
+fn changed_since_previous(t: &Track, level: f64, rule: &InsertionRule) -> Option<Suspect> {
     let prev = t.previous.as_ref()?;
     let prev_level = prev.hole_level();
     (t.correlation < rule.ncc_threshold && rule.brightened(prev_level, level)).then_some(Suspect {
-        reference: Some(*prev),
+        baseline: Baseline::Previous(*prev),
         level: prev_level,
     })
 }
@@ -420,9 +502,12 @@ impl Suspect {
         detectable: bool,
         rule: &InsertionRule,
     ) -> bool {
-        match &self.reference {
-            Some(r) => r.ncc(now) < rule.ncc_threshold && rule.brightened(self.level, level),
-            None => detectable && rule.much_brighter(self.level, level),
+        match &self.baseline {
+            Baseline::Previous(r) => {
+                r.ncc(now) < rule.ncc_threshold && rule.brightened(self.level, level)
+            }
+            Baseline::LastEmpty => detectable && rule.much_brighter(self.level, level),
+            Baseline::Peers => detectable && rule.brighter_than_peers(self.level, level),
         }
     }
 }
@@ -548,5 +633,158 @@ mod tests {
         for (id, b) in before.iter().enumerate().take(4) {
             assert!((position_of(&t, id as u32) - b).norm() < 1e-9);
         }
+    }
+
+    /// The half-resolution frame of a textured flank with the holes of `holes` (position,
+    /// level of the hole against the flank) drawn where `view` sees them.
+    fn frame_with(view: &View, holes: &[(Vector3<f64>, f64)]) -> Vec<u8> {
+        use crate::testing::{bytes, disc, textured_flank};
+        let flank = 180.0;
+        let mut img = textured_flank(flank, 2.0, 7);
+        for (b_x, level) in holes {
+            let p = view.project(b_x).filter(in_image);
+            if let (Some(p), Some(fp)) = (p, view.footprint(b_x, HOLE)) {
+                disc(&mut img, p.x, p.y, fp.diameter / 2.0, flank * level);
+            }
+        }
+        let mut half = opencv::core::Mat::default();
+        opencv::imgproc::pyr_down_def(&img, &mut half).unwrap();
+        bytes(&half).to_vec()
+    }
+
+    fn step_on(
+        tracker: &mut Tracker,
+        view: &View,
+        pixels: &[u8],
+        detections: &[Detection],
+        k: u64,
+    ) {
+        let ctx = FrameContext {
+            view,
+            half: GreyImage {
+                pixels,
+                width: IMAGE_WIDTH / 2,
+                height: IMAGE_HEIGHT / 2,
+                stride: IMAGE_WIDTH / 2,
+            },
+            tool: &ToolHull::default(),
+            image_sequence: k,
+            tightened_mask: 0,
+        };
+        tracker.update(detections, &ctx);
+    }
+
+    /// (true position, content) of every hole of the table whose position is within a radius
+    /// of one of `truth`.
+    fn contents(tracker: &Tracker, truth: &[Vector3<f64>]) -> Vec<Option<Content>> {
+        truth
+            .iter()
+            .map(|b| {
+                tracker
+                    .holes()
+                    .find(|t| (t.base_position - b).norm() < HOLE / 2.0)
+                    .map(|t| t.content)
+            })
+            .collect()
+    }
+
+    const EMPTY_LEVEL: f64 = 0.15;
+    /// What a screw's tip and shaft make of a hole's level: the rendered frames measure 0.35
+    /// to 0.55; this one is too dim for a hole's own last empty look (four times the rise),
+    /// but not for its peers (twice).
+    const SCREWED_LEVEL: f64 = 0.33;
+
+    fn row(n: usize, pitch: f64) -> Vec<Vector3<f64>> {
+        (0..n)
+            .map(|i| Vector3::new((i as f64 - (n - 1) as f64 / 2.0) * pitch, -0.6, 0.7))
+            .collect()
+    }
+
+    #[test]
+    fn a_screw_in_place_before_the_first_look_is_inserted_and_its_peers_stay_empty() {
+        let view = view_facing_flank(0.25, 0.0, 0.7);
+        let truth = row(4, 0.04);
+        let drawn: Vec<_> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, b)| (*b, if i == 2 { SCREWED_LEVEL } else { EMPTY_LEVEL }))
+            .collect();
+        let pixels = frame_with(&view, &drawn);
+        let mut t = tracker();
+        for k in 0..4 {
+            step_on(
+                &mut t,
+                &view,
+                &pixels,
+                &seen(&view, &truth, Vector3::zeros()),
+                k,
+            );
+        }
+        let c = contents(&t, &truth);
+        assert!(matches!(c[2], Some(Content::Inserted { .. })), "{c:?}");
+        for i in [0, 1, 3] {
+            assert_eq!(c[i], Some(Content::Empty), "hole {i}: {c:?}");
+        }
+    }
+
+    #[test]
+    fn a_lone_hole_with_no_peer_is_never_called_inserted_at_first_sight() {
+        let view = view_facing_flank(0.25, 0.0, 0.7);
+        let truth = row(1, 0.04);
+        let pixels = frame_with(&view, &[(truth[0], SCREWED_LEVEL)]);
+        let mut t = tracker();
+        for k in 0..4 {
+            step_on(
+                &mut t,
+                &view,
+                &pixels,
+                &seen(&view, &truth, Vector3::zeros()),
+                k,
+            );
+        }
+        assert_eq!(contents(&t, &truth), vec![Some(Content::Empty)]);
+    }
+
+    #[test]
+    fn a_screw_put_in_while_its_hole_was_out_of_the_image_is_inserted_when_it_returns() {
+        let truth = row(6, 0.05);
+        let empty: Vec<_> = truth.iter().map(|b| (*b, EMPTY_LEVEL)).collect();
+        let mut screwed = empty.clone();
+        screwed[0].1 = SCREWED_LEVEL;
+        let (home, away) = (
+            view_facing_flank(0.25, 0.0, 0.7),
+            view_facing_flank(0.25, 0.2, 0.7),
+        );
+        assert!(away.project(&truth[0]).is_none_or(|p| !in_image(&p)));
+        let in_view = |view: &View| -> Vec<Vector3<f64>> {
+            truth
+                .iter()
+                .filter(|b| view.project(b).is_some_and(|p| in_image(&p)))
+                .copied()
+                .collect()
+        };
+        let mut t = tracker();
+        let mut k = 0;
+        let mut run = |t: &mut Tracker, view: &View, holes: &[(Vector3<f64>, f64)], n: usize| {
+            let pixels = frame_with(view, holes);
+            for _ in 0..n {
+                step_on(
+                    t,
+                    view,
+                    &pixels,
+                    &seen(view, &in_view(view), Vector3::zeros()),
+                    k,
+                );
+                k += 1;
+            }
+        };
+        run(&mut t, &home, &empty, 3);
+        run(&mut t, &away, &empty, 2);
+        // The screw goes in while the camera looks away.
+        run(&mut t, &away, &screwed, 2);
+        run(&mut t, &home, &screwed, 3);
+        let c = contents(&t, &truth);
+        assert!(matches!(c[0], Some(Content::Inserted { .. })), "{c:?}");
+        assert!(c[1..].iter().all(|c| *c == Some(Content::Empty)), "{c:?}");
     }
 }

@@ -206,6 +206,7 @@ mod tests {
                     at_s: 20.0,
                 },
             ],
+            in_place: Vec::new(),
         }
     }
 

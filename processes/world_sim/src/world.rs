@@ -148,6 +148,9 @@ impl WorldSim {
             touches: 0,
             collisions: 0,
         };
+        for &hole in &scenario.operator.in_place {
+            world.holes[hole as usize] = HoleState::Inserted;
+        }
         world.tool = world.tool_pose();
         Ok(world)
     }

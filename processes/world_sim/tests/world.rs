@@ -193,6 +193,14 @@ fn touching_an_inserted_screw_tightens_it_off_axis_and_flank_contacts_collide() 
 
 #[test]
 fn the_hand_visits_each_scripted_hole_and_every_screw_goes_in() {
+    let with_in_place = scenarios()
+        .iter()
+        .filter(|(_, s)| !s.operator.in_place.is_empty())
+        .count();
+    assert!(
+        with_in_place > 0,
+        "no shipped scenario has a screw in place"
+    );
     for (name, s) in scenarios() {
         let mut world = WorldSim::new(&s, &cell(), 40_000_000).unwrap();
         let end = s.operator.insertions.last().unwrap().at_s
@@ -206,11 +214,12 @@ fn the_hand_visits_each_scripted_hole_and_every_screw_goes_in() {
             world.tick(now, None);
             present_ticks += world.hand().present as u64;
         }
-        for ins in &s.operator.insertions {
+        let scripted = s.operator.insertions.iter().map(|i| i.hole);
+        for hole in scripted.chain(s.operator.in_place.iter().copied()) {
             assert_eq!(
-                world.hole_state(ins.hole as usize),
+                world.hole_state(hole as usize),
                 HoleState::Inserted,
-                "{name}"
+                "{name}: hole {hole}"
             );
         }
         let inserted = (0..s.flank.hole_count())
@@ -218,8 +227,8 @@ fn the_hand_visits_each_scripted_hole_and_every_screw_goes_in() {
             .count();
         assert_eq!(
             inserted,
-            s.operator.insertions.len(),
-            "{name}: only scripted holes fill"
+            s.operator.screw_count(),
+            "{name}: only scripted holes and those in place fill"
         );
         // Present at least for every dwell, and back at rest at the end.
         let dwell_ticks = (s.operator.dwell_s * 1e3) as u64 * s.operator.insertions.len() as u64;

@@ -30,9 +30,10 @@ fn check_file(file: &std::path::Path) -> Result<String, cell_runtime::config::Co
     if is_scenario(&text) {
         let s: Scenario = cell_runtime::config::load(file)?;
         Ok(format!(
-            "scenario {:?}, {} screws",
+            "scenario {:?}, {} screws ({} in place at the start)",
             s.scenario.name,
-            s.operator.insertions.len()
+            s.operator.screw_count(),
+            s.operator.in_place.len()
         ))
     } else {
         let c: CellConfig = cell_runtime::config::load(file)?;

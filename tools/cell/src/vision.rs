@@ -82,9 +82,14 @@ pub fn eval(args: EvalVisionArgs) -> Result<i32> {
     } else {
         println!("{e:#?}");
     }
+    // Every screw found, within two frames of its hole's first clear view with the screw in.
+    let cases_met = e
+        .by_case
+        .iter()
+        .all(|c| c.missed == 0 && c.delay_frames_max <= 2);
     let met = e.frames >= 500
         && e.hole_recall >= 0.99
-        && e.insert_detect_delay_frames_max <= 2
+        && cases_met
         && e.false_insertions == 0
         && e.position_error_mm_p99 <= 2.0;
     Ok(if met { 0 } else { 1 })

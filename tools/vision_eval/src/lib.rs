@@ -10,8 +10,10 @@
 //! - **recall**: over holes that are empty, wholly in the image, clear of the tool and in view
 //!   for a second frame (a new hole needs two sightings to get an id), the fraction with a
 //!   table row detected in this image within half a hole diameter of its true image point;
-//! - **insertion delay**: frames from the frame whose render first shows the screw to the frame
-//!   whose table says Inserted (a missed insertion counts the frames left in its scene);
+//! - **insertion delay**: frames from the first frame that shows the screw with its hole in
+//!   clear view to the frame whose table says Inserted (a missed insertion counts the frames
+//!   left in its scene); also per [`InsertionCase`]: in view, in place from the start, and
+//!   put in while the hole was out of view;
 //! - **false insertions**: rows turning Inserted where the truth has no new screw;
 //! - **position error**: for scenes with true calibration, the distance between a detected
 //!   row's base position and the true hole centre [mm].
@@ -23,12 +25,12 @@ pub mod trajectory;
 use cell_camera::scene::{truth_from_scenario, TruthBuildError};
 use cell_camera::{RenderError, RenderSetup, SimRenderer};
 use cell_screw_vision::{ScrewVision, VisionError};
-use scenes::{frame_time, in_clear_view, truth_model, Scene};
+use scenes::{frame_time, in_clear_view, truth_model, Scene, ScheduledInsertion};
 use shared_types::config::{CellConfig, ConfigError};
 use shared_types::samples::{encoding, CameraImage, HoleState, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::scenario::Scenario;
 
-pub use scenes::{builtin_scenes, file_scene};
+pub use scenes::{builtin_scenes, file_scene, InsertionCase};
 
 #[cfg(test)]
 mod tests_config {
@@ -124,6 +126,31 @@ pub struct VisionEval {
     pub false_insertions: usize,
     /// 99th percentile of the base-frame position error with true calibration [mm].
     pub position_error_mm_p99: f64,
+    /// The insertion figures of each case.
+    pub by_case: Vec<CaseEval>,
+}
+
+/// The insertion figures of one [`InsertionCase`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct CaseEval {
+    /// The case.
+    pub case: InsertionCase,
+    /// Scenes whose sweep allowed one (see [`scenes`]).
+    pub insertions: usize,
+    /// Never detected.
+    pub missed: usize,
+    /// Median delay of the detected ones, from the hole's first clear view with the screw in
+    /// [frames] (NaN with none).
+    pub delay_frames_p50: f64,
+    /// Worst delay of the detected ones [frames] (0 with none).
+    pub delay_frames_max: usize,
+}
+
+impl VisionEval {
+    /// The figures of `case`.
+    pub fn case(&self, case: InsertionCase) -> Option<&CaseEval> {
+        self.by_case.iter().find(|c| c.case == case)
+    }
 }
 
 /// Per-frame time of the pipeline [ms].
@@ -235,8 +262,8 @@ fn inserted_at(scene: &Scene, k: usize) -> Vec<u32> {
     scene
         .insertions
         .iter()
-        .filter(|&&(f, _)| f <= k)
-        .map(|&(_, h)| h)
+        .filter(|s| s.frame <= k)
+        .map(|s| s.hole)
         .collect()
 }
 
@@ -288,8 +315,17 @@ fn run_scene(
         let seen: Vec<Option<[f64; 2]>> = (0..holes)
             .map(|id| in_clear_view(scene, &truth, k, id))
             .collect();
+        let view = truth.view(&image.q_at_capture);
+        let in_image: Vec<Option<[f64; 2]>> = (0..holes)
+            .map(|id| {
+                let p = view.project(&scene.scenario.flank.hole_position(id).into())?;
+                let inside = (0.0..=IMAGE_WIDTH as f64).contains(&p.x)
+                    && (0.0..=IMAGE_HEIGHT as f64).contains(&p.y);
+                inside.then_some([p.x, p.y])
+            })
+            .collect();
         score.frame(scene, k, &vision, &seen, &labels.previous_seen);
-        labels.note_insertions(scene, k, &vision, &seen, score);
+        labels.note_insertions(scene, k, &vision, &in_image, score);
         labels.previous_seen = seen;
         score.frames += 1;
         if k % 10 == 9 || k + 1 == frames {
@@ -323,7 +359,7 @@ impl SceneLabels {
         scene: &Scene,
         k: usize,
         vision: &ScrewVision,
-        seen: &[Option<[f64; 2]>],
+        in_image: &[Option<[f64; 2]>],
         score: &mut Score,
     ) {
         for t in vision.tracker().holes() {
@@ -336,20 +372,20 @@ impl SceneLabels {
                 continue;
             }
             self.counted.push(id);
-            // Which true hole is it? The nearest true image point within a hole diameter.
+            // Which true hole is it? The nearest true image point within a hole diameter (a
+            // hole the tracker judges may be near the border or the tool, out of clear view).
             let p = [t.image_point.x, t.image_point.y];
-            let hole = nearest_hole(seen, p, t.diameter_px);
+            let hole = nearest_hole(in_image, p, t.diameter_px);
             let insertion = hole.and_then(|h| {
                 scene
                     .insertions
                     .iter()
-                    .find(|&&(f, id)| id as usize == h && f <= k)
+                    .find(|s| s.hole as usize == h && s.frame <= k)
             });
             match insertion {
-                Some(&(f, h)) if !self.detected.contains(&h) => {
-                    self.detected.push(h);
-                    score.insertions += 1;
-                    score.delay_max = score.delay_max.max(k - f);
+                Some(s) if !self.detected.contains(&s.hole) => {
+                    self.detected.push(s.hole);
+                    score.count(s, k, false);
                 }
                 _ => score.false_insertions += 1,
             }
@@ -357,11 +393,9 @@ impl SceneLabels {
     }
 
     fn finish(&self, scene: &Scene, frames: usize, score: &mut Score) {
-        for &(f, h) in &scene.insertions {
-            if !self.detected.contains(&h) {
-                score.insertions += 1;
-                score.missed += 1;
-                score.delay_max = score.delay_max.max(frames - f);
+        for s in &scene.insertions {
+            if !self.detected.contains(&s.hole) {
+                score.count(s, frames, true);
             }
         }
     }
@@ -381,14 +415,28 @@ struct Score {
     frames: usize,
     expected: usize,
     recalled: usize,
-    insertions: usize,
-    missed: usize,
-    delay_max: usize,
+    /// Per case of [`InsertionCase::ALL`]: the delays of the detected ones and of the missed
+    /// ones (frames left in the scene).
+    cases: [(Vec<usize>, Vec<usize>); 3],
     false_insertions: usize,
     position_mm: Vec<f64>,
 }
 
 impl Score {
+    /// Insertion `s`, detected at frame `k` or, when `missed`, not by then.
+    fn count(&mut self, s: &ScheduledInsertion, k: usize, missed: bool) {
+        let i = InsertionCase::ALL
+            .iter()
+            .position(|&c| c == s.case)
+            .unwrap_or(0);
+        let (detected, missing) = &mut self.cases[i];
+        let delay = k.saturating_sub(s.visible_from);
+        match missed {
+            true => missing.push(delay),
+            false => detected.push(delay),
+        }
+    }
+
     fn frame(
         &mut self,
         scene: &Scene,
@@ -431,11 +479,31 @@ impl Score {
             } else {
                 self.recalled as f64 / self.expected as f64
             },
-            insertions: self.insertions,
-            missed_insertions: self.missed,
-            insert_detect_delay_frames_max: self.delay_max,
+            insertions: self.cases.iter().map(|c| c.0.len() + c.1.len()).sum(),
+            missed_insertions: self.cases.iter().map(|c| c.1.len()).sum(),
+            insert_detect_delay_frames_max: self
+                .cases
+                .iter()
+                .flat_map(|c| c.0.iter().chain(&c.1))
+                .copied()
+                .max()
+                .unwrap_or(0),
             false_insertions: self.false_insertions,
             position_error_mm_p99: percentile(&mut self.position_mm, 0.99),
+            by_case: InsertionCase::ALL
+                .iter()
+                .zip(self.cases)
+                .map(|(&case, (detected, missed))| {
+                    let mut delays: Vec<f64> = detected.iter().map(|&d| d as f64).collect();
+                    CaseEval {
+                        case,
+                        insertions: detected.len() + missed.len(),
+                        missed: missed.len(),
+                        delay_frames_p50: percentile(&mut delays, 0.5),
+                        delay_frames_max: detected.iter().copied().max().unwrap_or(0),
+                    }
+                })
+                .collect(),
         }
     }
 }
@@ -537,7 +605,8 @@ mod tests {
     /// A step in the lighting is no screw; a screw appearing is found within two frames.
     #[test]
     fn a_lighting_change_is_no_screw_but_a_new_screw_is() {
-        let scene = scene("nominal", 40);
+        let mut scene = scene("nominal", 40);
+        scene.insertions.retain(|s| s.case == InsertionCase::InView);
         let mut bright = renderer_for(&scene).unwrap();
         let mut dim_scenario = scene.scenario.clone();
         dim_scenario.lighting.gain = 0.35;
@@ -549,7 +618,12 @@ mod tests {
         let mut dim = renderer_for(&dim_scene).unwrap();
         let mut vision = vision_for(&scene).unwrap();
         let mut image = blank_image();
-        let (first_insertion, hole) = scene.insertions[0];
+        let first = scene
+            .insertions
+            .iter()
+            .find(|s| s.case == InsertionCase::InView)
+            .unwrap();
+        let (first_insertion, hole) = (first.frame, first.hole);
         for k in 0..first_insertion + 2 {
             // Lights dim for frames 5..15, then come back.
             let renderer = if (5..15).contains(&k) {

@@ -3,9 +3,9 @@
 //!
 //! Each scene pairs what the cell believes (a [`CellConfig`]: coarse calibration, `[vision]`)
 //! with the truth the renderer draws (a [`Scenario`]), a smooth joint-space sweep of the camera
-//! over the flank, and screws inserted at known frames into holes the camera sees.
+//! over the flank, and screws inserted at known frames, in three ways ([`InsertionCase`]).
 
-use crate::trajectory::{flange_facing, reach, SineSweep, SEED_Q};
+use crate::trajectory::{flange_facing, reach, Glance, SineSweep, SEED_Q};
 use crate::EvalError;
 use cell_screw_vision::geometry::{CameraModel, ToolHull};
 use cell_screw_vision::track::{spot_of, Parts};
@@ -20,11 +20,48 @@ use shared_types::scenario::{
 
 /// Camera frame rate of the dataset [Hz] (the camera/image stream's nominal rate).
 pub const FRAME_RATE_HZ: f64 = 30.0;
-/// Where in a scene (as fractions of its frames) screws go in.
-const INSERTION_AT: [f64; 3] = [0.3, 0.55, 0.8];
+/// Where in a scene (as fractions of its frames) screws go in with their hole in view.
+const INSERTION_AT: [f64; 3] = [0.15, 0.3, 0.85];
+/// The part of a scene (as fractions of its frames) in which the camera glances away from the
+/// grid and back, so that holes leave the image and return.
+const GLANCE: (f64, f64) = (0.4, 0.75);
 /// An insertion needs its hole in clear view for this many frames from its frame on (and for
 /// two frames before).
 const INSERTION_VISIBLE_FRAMES: usize = 4;
+
+/// How a screw of the dataset goes in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InsertionCase {
+    /// Between two images that both show its hole (the paper's case).
+    InView,
+    /// Before the first image: the hole is never seen empty.
+    InPlace,
+    /// While its hole, seen empty before, is out of clear view; it comes back later.
+    OutOfView,
+}
+
+impl InsertionCase {
+    /// Every case, in report order.
+    pub const ALL: [InsertionCase; 3] = [
+        InsertionCase::InView,
+        InsertionCase::InPlace,
+        InsertionCase::OutOfView,
+    ];
+}
+
+/// One screw of a scene's script.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScheduledInsertion {
+    /// The first frame whose render shows the screw.
+    pub frame: usize,
+    /// The true hole.
+    pub hole: u32,
+    /// How it goes in.
+    pub case: InsertionCase,
+    /// The first frame from `frame` on with its hole in clear view: delays count from here.
+    pub visible_from: usize,
+}
 
 /// One scene of the dataset.
 #[derive(Debug, Clone)]
@@ -39,8 +76,8 @@ pub struct Scene {
     pub true_calibration: bool,
     /// The camera motion.
     pub sweep: SineSweep,
-    /// (frame, hole id) of each insertion.
-    pub insertions: Vec<(usize, u32)>,
+    /// The screws, in frame order.
+    pub insertions: Vec<ScheduledInsertion>,
 }
 
 /// How one scene varies from the nominal cell.
@@ -185,6 +222,7 @@ fn builtin_scene(
             move_s: 1.0,
             dwell_s: 1.0,
             insertions: vec![Insertion { hole: 0, at_s: 0.0 }],
+            in_place: Vec::new(),
         },
         noise: NoiseSection {
             kinect_sigma_m: 0.0,
@@ -273,7 +311,15 @@ fn scene_for(
         .ok_or_else(|| EvalError::Unreachable { scene: name.into() })?;
     // Base, shoulder and elbow sweep the camera across the grid; the wrist tilts it.
     let a = [0.06, 0.05, 0.04, 0.06, 0.05, 0.06, 0.08].map(|x| x * amplitude);
-    let sweep = SineSweep::new(centre, a, (3.0, 7.0), scenario.scenario.seed);
+    // The glance turns the base by the angle that moves the view by one image width at the
+    // grid: every hole leaves the image at its peak.
+    let view_width = standoff * IMAGE_WIDTH as f64 / scenario.truth.camera.fx;
+    let glance = Glance {
+        angle: view_width / f.centre_xz[0].hypot(f.distance_m),
+        from_s: frame_time((GLANCE.0 * frames as f64) as usize),
+        to_s: frame_time((GLANCE.1 * frames as f64) as usize),
+    };
+    let sweep = SineSweep::new(centre, a, (3.0, 7.0), scenario.scenario.seed).with_glance(glance);
     let mut scene = Scene {
         name: name.into(),
         config,
@@ -324,26 +370,93 @@ pub fn in_clear_view(scene: &Scene, truth: &CameraModel, k: usize, id: usize) ->
     (spot.fits(IMAGE_WIDTH, IMAGE_HEIGHT) && clear).then_some([spot.hole.x, spot.hole.y])
 }
 
-fn schedule_insertions(scene: &Scene, truth: &CameraModel, frames: usize) -> Vec<(usize, u32)> {
+/// The script of a scene: a screw in place from the start, three in view, and one while its
+/// hole is out of view, each in a hole the sweep shows clearly; a case the sweep gives no
+/// chance for is left out (the report counts what was scheduled).
+fn schedule_insertions(
+    scene: &Scene,
+    truth: &CameraModel,
+    frames: usize,
+) -> Vec<ScheduledInsertion> {
     let holes = scene.scenario.flank.hole_count();
-    let mut out: Vec<(usize, u32)> = Vec::new();
+    let seed = scene.scenario.scenario.seed as usize;
+    let clear: Vec<Vec<bool>> = (0..holes)
+        .map(|id| {
+            (0..frames)
+                .map(|k| in_clear_view(scene, truth, k, id).is_some())
+                .collect()
+        })
+        .collect();
+    // In clear view for `len` frames from frame `k` on.
+    let clear_for = |id: usize, k: usize, len: usize| {
+        k + len <= frames && clear[id][k..k + len].iter().all(|&c| c)
+    };
+    let clear_run = |id: usize, k: usize| clear_for(id, k, INSERTION_VISIBLE_FRAMES);
+    let mut out: Vec<ScheduledInsertion> = Vec::new();
+    let free = |out: &[ScheduledInsertion], id: usize| out.iter().all(|s| s.hole as usize != id);
+    if let Some((id, v)) = (0..holes)
+        .map(|j| (j + seed) % holes)
+        .find_map(|id| (0..frames).find(|&k| clear_run(id, k)).map(|v| (id, v)))
+    {
+        out.push(ScheduledInsertion {
+            frame: 0,
+            hole: id as u32,
+            case: InsertionCase::InPlace,
+            visible_from: v,
+        });
+    }
     for (n, at) in INSERTION_AT.iter().enumerate() {
         let start = (at * frames as f64) as usize;
         'frames: for k in start..(start + 10).min(frames.saturating_sub(INSERTION_VISIBLE_FRAMES)) {
             for j in 0..holes {
-                let id = (j + n * 5 + scene.scenario.scenario.seed as usize) % holes;
-                if out.iter().any(|&(_, h)| h as usize == id) {
-                    continue;
-                }
+                let id = (j + n * 5 + seed) % holes;
                 // In view from two frames before: the screw appears between two images of it.
-                let visible = (k.saturating_sub(2)..k + INSERTION_VISIBLE_FRAMES)
-                    .all(|f| in_clear_view(scene, truth, f, id).is_some());
-                if visible {
-                    out.push((k, id as u32));
+                if free(&out, id) && k >= 2 && clear_for(id, k - 2, INSERTION_VISIBLE_FRAMES + 2) {
+                    out.push(ScheduledInsertion {
+                        frame: k,
+                        hole: id as u32,
+                        case: InsertionCase::InView,
+                        visible_from: k,
+                    });
                     break 'frames;
                 }
             }
         }
     }
+    // Seen empty (judged in a clear run), out of the image for two frames (so no look at all
+    // can show the screw going in), then back in a clear run.
+    let view_of = |k: usize| truth.view(&scene.sweep.at(frame_time(k)));
+    let in_image = |id: usize, k: usize| {
+        let b_x = Vector3::from(scene.scenario.flank.hole_position(id));
+        view_of(k).project(&b_x).is_some_and(|p| {
+            (0.0..=IMAGE_WIDTH as f64).contains(&p.x) && (0.0..=IMAGE_HEIGHT as f64).contains(&p.y)
+        })
+    };
+    'holes: for j in 0..holes {
+        let id = (j + seed + 3) % holes;
+        if !free(&out, id) {
+            continue;
+        }
+        let Some(seen) = (0..frames).find(|&k| clear_run(id, k)) else {
+            continue;
+        };
+        for k in seen + INSERTION_VISIBLE_FRAMES + 1..frames {
+            if in_image(id, k - 1) || in_image(id, k) {
+                continue;
+            }
+            if let Some(v) = (k + 1..frames).find(|&f| clear[id][f]) {
+                if clear_run(id, v) {
+                    out.push(ScheduledInsertion {
+                        frame: k,
+                        hole: id as u32,
+                        case: InsertionCase::OutOfView,
+                        visible_from: v,
+                    });
+                    break 'holes;
+                }
+            }
+        }
+    }
+    out.sort_by_key(|s| s.frame);
     out
 }

@@ -95,6 +95,18 @@ pub fn flange_facing(robot: &Lwr4, flank_y: f64, x: f64, z: f64, standoff: f64) 
 pub struct SineSweep {
     centre: [f64; 7],
     waves: [[(f64, f64, f64); 2]; 7],
+    glance: Option<Glance>,
+}
+
+/// The base joint turns away by `angle` and back, smoothly, between `from_s` and `to_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Glance {
+    /// Largest turn [rad].
+    pub angle: f64,
+    /// Start [s].
+    pub from_s: f64,
+    /// End [s].
+    pub to_s: f64,
 }
 
 impl SineSweep {
@@ -109,7 +121,19 @@ impl SineSweep {
                 *wave = (a / (k as f64 + 1.0), core::f64::consts::TAU / period, phase);
             }
         }
-        SineSweep { centre, waves }
+        SineSweep {
+            centre,
+            waves,
+            glance: None,
+        }
+    }
+
+    /// The same sweep with a glance away and back added.
+    pub fn with_glance(self, glance: Glance) -> Self {
+        SineSweep {
+            glance: Some(glance),
+            ..self
+        }
     }
 
     /// Joint positions at `t` [s].
@@ -120,6 +144,10 @@ impl SineSweep {
                 .iter()
                 .map(|(a, om, ph)| a * (om * t + ph).sin())
                 .sum::<f64>();
+        }
+        if let Some(g) = self.glance.filter(|g| (g.from_s..g.to_s).contains(&t)) {
+            let phase = (t - g.from_s) / (g.to_s - g.from_s);
+            q[0] += g.angle * (1.0 - (core::f64::consts::TAU * phase).cos()) / 2.0;
         }
         q
     }

@@ -417,7 +417,7 @@ pub fn run(args: RunArgs) -> Result<i32> {
         },
     )?;
     let t0_ns = session.t0_ns();
-    let screws = scenario.as_ref().map_or(0, |s| s.operator.insertions.len());
+    let screws = scenario.as_ref().map_or(0, |s| s.operator.screw_count());
     let timeout_s = args
         .duration
         .or(scenario.as_ref().map(|s| s.scenario.timeout_s));

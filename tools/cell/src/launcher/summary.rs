@@ -58,12 +58,14 @@ pub struct Summary {
     pub clock: &'static str,
     /// Scenario name.
     pub scenario: String,
-    /// Screws the script inserts.
+    /// Screws the cell must serve: in place at the start or inserted by the script.
     pub screws_total: usize,
     /// Screws touched.
     pub screws_touched: usize,
     /// Collisions.
     pub collisions: u64,
+    /// The holes touched, in order.
+    pub touched_holes: Vec<u32>,
     /// Axis offsets at each touch [mm].
     pub final_offsets_mm: Vec<f64>,
     /// Every offset at or under [`OFFSET_GOAL_MM`].
@@ -105,6 +107,7 @@ impl Summary {
             screws_total,
             screws_touched: observer.touches.len(),
             collisions: observer.collisions,
+            touched_holes: observer.touches.iter().map(|t| t.hole).collect(),
             final_offsets_mm: observer.touches.iter().map(|t| t.offset_mm).collect(),
             offsets_within_2mm: observer
                 .touches
