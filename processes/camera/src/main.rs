@@ -4,11 +4,11 @@ use cell_camera::cli::{Args, Source};
 use cell_camera::gate::{q_at_capture, FrameCounters, RateLimit, SkipReason};
 use cell_camera::{CaptureInput, CaptureScene, FrameSource, OpenCvCapture, RenderSetup, SimSource};
 use cell_runtime::clock::{now_ns, Clock, Ticker};
-use cell_runtime::{node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
+use cell_runtime::{cli, node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
 use clap::Parser;
 use shared_types::config::ClockKind;
 use shared_types::samples::{encoding, IMAGE_HEIGHT, IMAGE_WIDTH};
-use shared_types::{scenario::Scenario, streams};
+use shared_types::streams;
 use std::process::ExitCode;
 
 fn open_source(
@@ -17,11 +17,7 @@ fn open_source(
 ) -> anyhow::Result<Box<dyn FrameSource>> {
     Ok(match args.source {
         Source::Sim => {
-            let path = args
-                .scenario
-                .as_ref()
-                .context("--source sim needs --scenario")?;
-            let scenario: Scenario = cell_runtime::config::load(path)?;
+            let (path, scenario) = cli::sim_scenario(args.scenario.as_deref())?;
             let setup = RenderSetup::from_scenario(&scenario, &config.calibration.tool_in_flange);
             let simulated = args.cell.clock() == ClockKind::Sim;
             Box::new(
@@ -29,6 +25,7 @@ fn open_source(
             )
         }
         Source::Opencv => {
+            cli::device_needs_realtime(args.cell.clock(), "opencv")?;
             let input = match (args.device, &args.file) {
                 (Some(i), _) => CaptureInput::Device(i),
                 (None, Some(f)) => CaptureInput::File(f.clone()),
@@ -40,7 +37,7 @@ fn open_source(
 }
 
 fn main() -> ExitCode {
-    cell_runtime::cli::process_main("cell-camera", || run(Args::parse()))
+    cli::process_main("cell-camera", || run(Args::parse()))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -71,9 +68,6 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut clock = match args.source {
         Source::Sim => Clock::join(args.cell.clock(), &ipc, "camera", Rank::Camera, &[])?,
-        Source::Opencv if args.cell.clock() == ClockKind::Sim => {
-            bail!("--source opencv captures a real camera: it runs on --clock realtime only")
-        }
         Source::Opencv => Clock::realtime(),
     };
     // On simulated time the exposure and read-out take the configured time; on real time
@@ -84,11 +78,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut timer = source.paced_by_caller().then(|| Ticker::new(period));
     let (mut counters, mut warn) = (FrameCounters::default(), RateLimit::new(1_000_000_000));
-    notify::ready();
-    println!(
-        "{}",
-        serde_json::json!({"event": "ready", "source": format!("{:?}", args.source)})
-    );
+    notify::announce_ready(serde_json::json!({"source": format!("{:?}", args.source)}));
     while shutdown.requested().is_none() {
         if let Some(timer) = timer.as_mut() {
             timer.wait(&mut clock)?;
@@ -138,12 +128,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             Err(e) => tracing::warn!("camera/image not sent: {e}"),
         }
     }
-    notify::stopping();
     let c = counters;
-    println!(
-        "{}",
-        serde_json::json!({"event": "summary", "published": c.published, "no_robot_state": c.no_robot_state,
-        "robot_state_stale": c.robot_state_stale, "source_not_ready": c.source_not_ready})
-    );
+    notify::announce_summary(serde_json::json!({"published": c.published,
+        "no_robot_state": c.no_robot_state, "robot_state_stale": c.robot_state_stale,
+        "source_not_ready": c.source_not_ready}));
     Ok(())
 }

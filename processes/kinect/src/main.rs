@@ -4,55 +4,52 @@ use cell_kinect::cli::{Args, Source};
 use cell_kinect::sim::{HandTruth, KinectSimSetup, SimFrame, SkeletonSim};
 use cell_kinect::{udp, RateLimit};
 use cell_runtime::clock::{monotonic_ns, Clock, Ticker};
-use cell_runtime::{node::CellNode, notify, ports::Publisher, signals::Shutdown, sim_clock::Rank};
+use cell_runtime::sim_clock::Rank;
+use cell_runtime::{cli, node::CellNode, notify, ports::Publisher, signals::Shutdown};
 use clap::Parser;
 use serde_json::json;
-use shared_types::config::ClockKind;
 use shared_types::{samples::KinectSkeleton, scenario::Scenario, streams};
 use std::{net::UdpSocket, process::ExitCode, time::Duration};
 
+/// What the skeletons are made from.
+enum Input {
+    /// The scenario's hand, seen through the simulated Kinect.
+    Sim(Box<Scenario>),
+    /// Datagrams of a real Kinect's bridge.
+    Udp(UdpSocket),
+}
+
 fn main() -> ExitCode {
-    cell_runtime::cli::process_main("cell-kinect", || run(Args::parse()))
+    cli::process_main("cell-kinect", || run(Args::parse()))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
     let (_config, ipc) = args.cell.load()?;
-    let scenario: Option<Scenario> = args
-        .scenario
-        .as_deref()
-        .map(cell_runtime::config::load)
-        .transpose()?;
-    if args.source == Source::Udp && args.cell.clock() == ClockKind::Sim {
-        anyhow::bail!("--source udp bridges a real Kinect: it runs on --clock realtime only");
-    }
-    let socket = match args.source {
-        Source::Udp => Some(bind(&args.udp_bind)?),
-        Source::Sim => None,
+    let input = match args.source {
+        Source::Sim => Input::Sim(Box::new(cli::sim_scenario(args.scenario.as_deref())?.1)),
+        Source::Udp => {
+            cli::device_needs_realtime(args.cell.clock(), "udp")?;
+            Input::Udp(bind(&args.udp_bind)?)
+        }
     };
     let node = CellNode::create("kinect", &ipc)?;
     let mut out = node
         .publisher(&streams::KINECT_SKELETON)
         .context("opening kinect/skeleton")?;
     let shutdown = Shutdown::install()?;
-    notify::ready();
-    let bound = socket
-        .as_ref()
-        .and_then(|s| s.local_addr().ok())
-        .map(|a| a.to_string());
-    println!(
-        "{}",
-        json!({"event": "ready", "source": format!("{:?}", args.source), "udp": bound})
-    );
-    let summary = match (socket, scenario) {
-        (Some(socket), _) => run_udp(&socket, &mut out, &shutdown)?,
-        (None, Some(s)) => {
+    let bound = match &input {
+        Input::Udp(socket) => socket.local_addr().ok().map(|a| a.to_string()),
+        Input::Sim(_) => None,
+    };
+    notify::announce_ready(json!({"source": format!("{:?}", args.source), "udp": bound}));
+    let summary = match input {
+        Input::Udp(socket) => run_udp(&socket, &mut out, &shutdown)?,
+        Input::Sim(s) => {
             let clock = Clock::join(args.cell.clock(), &ipc, "kinect", Rank::Kinect, &[])?;
             run_sim(&node, &s, &mut out, &shutdown, clock)?
         }
-        (None, None) => anyhow::bail!("--source sim needs --scenario"),
     };
-    notify::stopping();
-    println!("{summary}");
+    notify::announce_summary(summary);
     Ok(())
 }
 
@@ -92,7 +89,7 @@ fn run_udp(
             }
         }
     }
-    Ok(json!({"event": "summary", "published": published, "rejected": rejected}))
+    Ok(json!({"published": published, "rejected": rejected}))
 }
 
 fn run_sim(
@@ -128,8 +125,6 @@ fn run_sim(
         }
     }
     let c = sim.counters();
-    Ok(
-        json!({"event": "summary", "published": published, "dropped": c.dropped,
-        "untracked": c.untracked, "wrong_tracks": c.wrong_tracks}),
-    )
+    Ok(json!({"published": published, "dropped": c.dropped,
+        "untracked": c.untracked, "wrong_tracks": c.wrong_tracks}))
 }

@@ -3,7 +3,8 @@
 use crate::config::{load, ConfigLoadError};
 use crate::node::IpcSettings;
 use shared_types::config::{CellConfig, ClockKind, ConfigError};
-use std::path::PathBuf;
+use shared_types::scenario::Scenario;
+use std::path::{Path, PathBuf};
 
 /// Where the cell config is and which iceoryx2 root and prefix to use.
 #[derive(Debug, Clone, clap::Args)]
@@ -22,6 +23,23 @@ pub struct CellArgs {
     /// every process it starts). `cell run` defaults to the config's `[sim] clock`.
     #[arg(long, value_name = "CLOCK", value_parser = parse_clock)]
     pub clock: Option<ClockKind>,
+}
+
+/// The scenario a sensor process's `--source sim` simulates (its `--scenario`), with its path.
+pub fn sim_scenario(path: Option<&Path>) -> anyhow::Result<(&Path, Scenario)> {
+    let path = path.ok_or_else(|| anyhow::anyhow!("--source sim needs --scenario FILE"))?;
+    Ok((path, load(path)?))
+}
+
+/// A source that reads a real device (a camera, a Kinect bridge) cannot wait for the
+/// simulated clock: it runs on real time only.
+pub fn device_needs_realtime(clock: ClockKind, source: &str) -> anyhow::Result<()> {
+    match clock {
+        ClockKind::Realtime => Ok(()),
+        ClockKind::Sim => {
+            anyhow::bail!("--source {source} reads a real device: it runs on --clock realtime only")
+        }
+    }
 }
 
 /// Parses `--clock`.

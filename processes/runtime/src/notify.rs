@@ -26,6 +26,29 @@ pub fn stopping() {
     send(NotifyState::Stopping);
 }
 
+/// Start-up is finished: READY=1 to systemd, and `{"event": "ready", ..fields}` on stdout
+/// for the launcher and the tests.
+pub fn announce_ready(fields: serde_json::Value) {
+    ready();
+    announce("ready", fields);
+}
+
+/// Shutting down: STOPPING=1 to systemd, and the process's `{"event": "summary", ..fields}`.
+pub fn announce_summary(fields: serde_json::Value) {
+    stopping();
+    announce("summary", fields);
+}
+
+/// One event line on stdout: `{"event": event}` with the members of `fields` added.
+pub fn announce(event: &str, fields: serde_json::Value) {
+    let mut line = serde_json::Map::new();
+    line.insert("event".into(), event.into());
+    if let serde_json::Value::Object(members) = fields {
+        line.extend(members);
+    }
+    println!("{}", serde_json::Value::Object(line));
+}
+
 /// The unit's WatchdogSec, when systemd expects WATCHDOG=1 from us.
 pub fn watchdog_interval() -> Option<Duration> {
     sd_notify::watchdog_enabled()

@@ -83,8 +83,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let (mut invalid_warn, mut invalid_reported) = (WarnLimiter::new(WARN_PERIOD_NS), 0u64);
     let mut inherited = Inherited::default();
     info!("screw_vision running");
-    println!("{}", serde_json::json!({ "event": "ready" }));
-    notify::ready();
+    notify::announce_ready(serde_json::json!({}));
     while shutdown.requested().is_none() {
         if clock.is_sim() {
             match clock.sleep_until(pending.map_or(u64::MAX, |(due, _)| due), true) {
@@ -143,10 +142,10 @@ fn run(args: Args) -> anyhow::Result<()> {
                  order, {} publisher changes, {} restarts",
                 c.invalid, c.out_of_order, c.publisher_changes, c.publisher_restarts
             );
-            println!(
-                "{}",
-                serde_json::json!({ "event": "frames_rejected", "total": c.invalid, "last": last,
-                    "publisher_changes": c.publisher_changes, "publisher_restarts": c.publisher_restarts })
+            notify::announce(
+                "frames_rejected",
+                serde_json::json!({ "total": c.invalid, "last": last,
+                    "publisher_changes": c.publisher_changes, "publisher_restarts": c.publisher_restarts }),
             );
             invalid_reported = c.anomalies();
         }

@@ -556,19 +556,7 @@ mod tests {
     fn step(tracker: &mut Tracker, view: &View, detections: &[Detection], sequence: u64) {
         // A flat grey frame: every patch correlates perfectly, nothing is ever inserted.
         let pixels = vec![128u8; IMAGE_WIDTH / 2 * IMAGE_HEIGHT / 2];
-        let ctx = FrameContext {
-            view,
-            half: GreyImage {
-                pixels: &pixels,
-                width: IMAGE_WIDTH / 2,
-                height: IMAGE_HEIGHT / 2,
-                stride: IMAGE_WIDTH / 2,
-            },
-            tool: &ToolHull::default(),
-            image_sequence: sequence,
-            tightened_mask: 0,
-        };
-        tracker.update(detections, &ctx);
+        step_on(tracker, view, &pixels, detections, sequence);
     }
 
     fn position_of(tracker: &Tracker, id: u32) -> Vector3<f64> {

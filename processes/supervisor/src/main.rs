@@ -97,11 +97,10 @@ fn run(args: Args) -> Result<()> {
                 reported[i] = c.anomalies();
             }
         }
+        // A skeleton the supervisor refuses ([`Supervisor::takes`]) hands nothing down.
+        let used_skeleton = skeletons.sample().filter(|k| supervisor.takes(k));
         for (stream, flags) in [
-            (
-                "kinect/skeleton",
-                skeletons.sample().map(|k| k.header.flags),
-            ),
+            ("kinect/skeleton", used_skeleton.map(|k| k.header.flags)),
             ("vision/screws", screws.sample().map(|t| t.header.flags)),
             ("controller/status", status.sample().map(|c| c.header.flags)),
         ] {
