@@ -34,6 +34,16 @@ fn three_screws_are_touched_without_collision() {
     for mode in ["HA", "SA", "CT"] {
         assert!(modes.contains(&mode), "no {mode} in {modes:?}");
     }
+    // Issue 19's figures agree with the transitions they come from.
+    let losses = summary["transitions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["from"] == "HA" && t["to"] == "Halt" && t["reason"] == "HandLost")
+        .count();
+    assert_eq!(summary["hand_losses"], losses, "{summary}");
+    assert_eq!(summary["screws_missed"], 0, "{summary}");
+    assert!(summary["ha_episode_s"]["episodes"].as_u64().unwrap() >= 1);
     assert!(
         run.status.success(),
         "cell run exited with {}\n{log}",

@@ -1,11 +1,26 @@
 //! Hand validation (Sect. IV-A): the Kinect hand is used only if it projects to a realistic
 //! place on the flank. Samples are also rejected when the tracker jumps faster than a hand
 //! moves (OpenNI's wrong tracks), and a new track must stay valid for a while before it counts.
+//!
+//! A rejected sample does not end a confirmed track at once: one dropout, one low-confidence
+//! sample or one wrong-track jump is not the hand gone. The track holds its last valid point
+//! for a hold time after its last valid sample arrived, and is lost only when none came within
+//! it. The hold is the skeleton's staleness budget less one frame period ([`hold_ns`]), and
+//! counts from the publish time as the budget does, so HA never follows a hand longer than
+//! that budget after the last valid sample arrived; nothing is extrapolated during it, and a
+//! rejected sample never moves the point.
 
 use nalgebra::{Point3, Vector3};
 use shared_types::config::SupervisorConfig;
 use shared_types::robot::Pose;
 use shared_types::samples::KinectSkeleton;
+
+/// How long a track holds its last valid point: the skeleton's staleness budget less one
+/// frame period (a sample that would end the hold is due within that period), or none
+/// without a budget.
+pub fn hold_ns(budget_ns: Option<u64>, period_ns: u64) -> u64 {
+    budget_ns.map_or(0, |b| b.saturating_sub(period_ns))
+}
 
 /// Why a skeleton sample gave no hand.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -28,8 +43,12 @@ pub struct HandTracker {
     config: SupervisorConfig,
     b_t_k: Pose,
     flank_y: f64,
+    /// How long the last valid point is held after its sample [ns] ([`hold_ns`]).
+    hold_ns: u64,
     /// Last accepted raw point and its time.
     last: Option<(Vector3<f64>, u64)>,
+    /// When the last accepted sample was published [ns].
+    last_arrival_ns: Option<u64>,
     /// Filtered point on the flank.
     filtered: Vector3<f64>,
     /// When the current track started being valid.
@@ -40,13 +59,16 @@ pub struct HandTracker {
 }
 
 impl HandTracker {
-    /// A tracker using the (coarse) B_T_K and the known flank plane y = `flank_y`.
-    pub fn new(config: SupervisorConfig, b_t_k: Pose, flank_y: f64) -> Self {
+    /// A tracker using the (coarse) B_T_K and the known flank plane y = `flank_y`, holding
+    /// its last valid point for `hold_ns`.
+    pub fn new(config: SupervisorConfig, b_t_k: Pose, flank_y: f64, hold_ns: u64) -> Self {
         HandTracker {
             config,
             b_t_k,
             flank_y,
+            hold_ns,
             last: None,
+            last_arrival_ns: None,
             filtered: Vector3::zeros(),
             valid_since_ns: None,
             jumping_since_ns: None,
@@ -62,6 +84,7 @@ impl HandTracker {
             Ok(raw) => {
                 self.jumping_since_ns = None;
                 self.accept(raw, t);
+                self.last_arrival_ns = Some(skeleton.header.publish_time_ns);
             }
             Err(HandRejection::Jump) => {
                 // A real hand that keeps being "elsewhere" for the confirmation time is no
@@ -71,6 +94,8 @@ impl HandTracker {
                     self.forget();
                 }
             }
+            // A dropout: the track holds until its hold runs out.
+            Err(_) if self.held_at(skeleton.header.publish_time_ns) => {}
             Err(_) => self.forget(),
         }
         result.map(|_| ())
@@ -132,13 +157,23 @@ impl HandTracker {
     /// Drops the track (lost, or a new user).
     pub fn forget(&mut self) {
         self.last = None;
+        self.last_arrival_ns = None;
         self.valid_since_ns = None;
         self.jumping_since_ns = None;
     }
 
+    /// The last valid sample arrived at most the hold before `t_ns`.
+    fn held_at(&self, t_ns: u64) -> bool {
+        self.last_arrival_ns
+            .is_some_and(|t0| t_ns.saturating_sub(t0) <= self.hold_ns)
+    }
+
     /// The hand point on the flank, frame B [m], once the track has been valid for
-    /// `hand_confirm_s` as of `now_ns`.
+    /// `hand_confirm_s` as of `now_ns`, and while its last valid sample is within the hold.
     pub fn hand(&self, now_ns: u64) -> Option<Vector3<f64>> {
+        if !self.held_at(now_ns) {
+            return None;
+        }
         let since = self.valid_since_ns?;
         let confirm_ns = (self.config.hand_confirm_s * 1e9) as u64;
         (now_ns >= since + confirm_ns).then_some(self.filtered)
@@ -165,14 +200,110 @@ mod tests {
         }
     }
 
+    /// The shipped skeleton's: a 200 ms budget at 30 Hz.
+    const HOLD_MS: u64 = 167;
+
     /// Identity B_T_K, so K points are B points.
     fn tracker() -> HandTracker {
-        HandTracker::new(config(), Pose::identity(), -0.6)
+        HandTracker::new(config(), Pose::identity(), -0.6, HOLD_MS * 1_000_000)
+    }
+
+    fn dropout(t_ms: u64) -> KinectSkeleton {
+        let mut k = sample(t_ms, [0.1, -0.7, 0.5], 1);
+        k.confidence[8] = 0.2;
+        k
+    }
+
+    /// Frames every 33 ms from `from` to `to` [ms]: `frame(t)`'s sample, and the hand after it.
+    fn run(
+        h: &mut HandTracker,
+        from: u64,
+        to: u64,
+        frame: impl Fn(u64) -> KinectSkeleton,
+    ) -> Vec<(u64, Option<Vector3<f64>>)> {
+        (from..=to)
+            .step_by(33)
+            .map(|t| {
+                let _ = h.update(&frame(t));
+                (t, h.hand(t * 1_000_000))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_dropout_shorter_than_the_hold_keeps_the_hand_where_it_was() {
+        let mut h = tracker();
+        run(&mut h, 0, 300, |t| sample(t, [0.1, -0.7, 0.5], 1));
+        // Four frames (132 ms) of low confidence, then the hand again: never lost, and held
+        // where the last valid sample put it.
+        let seen = run(&mut h, 333, 432, dropout);
+        assert!(
+            seen.iter()
+                .all(|(_, p)| *p == Some(Vector3::new(0.1, -0.6, 0.5))),
+            "{seen:?}"
+        );
+        let back = run(&mut h, 465, 465, |t| sample(t, [0.12, -0.7, 0.5], 1));
+        assert!(back[0].1.is_some(), "no new confirmation after a dropout");
+    }
+
+    #[test]
+    fn the_hand_is_lost_within_the_skeleton_budget_after_its_last_valid_sample() {
+        let mut h = tracker();
+        run(&mut h, 0, 300, |t| sample(t, [0.1, -0.7, 0.5], 1));
+        let last_valid = 297;
+        let seen = run(&mut h, 333, 1000, dropout);
+        let lost = seen
+            .iter()
+            .find(|(_, p)| p.is_none())
+            .expect("never lost")
+            .0;
+        assert!(
+            lost > last_valid + HOLD_MS - 33,
+            "lost at {lost} ms, before the hold"
+        );
+        assert!(
+            lost <= last_valid + 200,
+            "lost at {lost} ms, after the 200 ms budget"
+        );
+        // Asked between frames, too: never past the hold.
+        assert_eq!(h.hand((last_valid + HOLD_MS + 1) * 1_000_000), None);
+        // Lost means lost: the next valid sample starts a new confirmation.
+        let again = run(&mut h, 1033, 1033, |t| sample(t, [0.1, -0.7, 0.5], 1));
+        assert_eq!(again[0].1, None);
+    }
+
+    #[test]
+    fn samples_valid_every_other_frame_give_a_steady_hand() {
+        let mut h = tracker();
+        let seen = run(&mut h, 0, 2000, |t| match (t / 33) % 2 {
+            0 => sample(t, [0.1, -0.7, 0.5], 1),
+            _ => dropout(t),
+        });
+        let confirmed: Vec<_> = seen.iter().filter(|(t, _)| *t > 300).collect();
+        assert!(confirmed
+            .iter()
+            .all(|(_, p)| *p == Some(Vector3::new(0.1, -0.6, 0.5))));
+    }
+
+    #[test]
+    fn a_hand_teleporting_between_two_points_is_not_chased() {
+        let mut h = tracker();
+        run(&mut h, 0, 300, |t| sample(t, [0.1, -0.7, 0.5], 1));
+        // Every other frame the tracker puts the hand 0.6 m away (18 m/s): a wrong track.
+        let seen = run(&mut h, 333, 2000, |t| match (t / 33) % 2 {
+            0 => sample(t, [0.1, -0.7, 0.5], 1),
+            _ => sample(t, [0.7, -0.7, 0.5], 1),
+        });
+        for (t, p) in seen {
+            let p = p.unwrap_or_else(|| panic!("lost at {t} ms"));
+            assert!((p.x - 0.1).abs() < 1e-12, "chased to {p} at {t} ms");
+        }
     }
 
     fn sample(t_ms: u64, hand: [f64; 3], user: u32) -> KinectSkeleton {
         let mut k = KinectSkeleton::zeroed();
         k.header.source_time_ns = t_ms * 1_000_000;
+        k.header.publish_time_ns = k.header.source_time_ns;
         k.tracked = 1;
         k.user_id = user;
         k.confidence = [0.9; 15];

@@ -11,6 +11,7 @@ use hand::HandTracker;
 use modes::{Cues, ModeMachine, ModeState};
 use shared_types::config::CellConfig;
 use shared_types::samples::{header_flags, ControllerStatus, KinectSkeleton, ScrewTable};
+use shared_types::streams;
 
 /// The newest fresh samples of one tick (`None`: missing or stale).
 #[derive(Debug, Clone, Copy, Default)]
@@ -44,8 +45,10 @@ impl Supervisor {
     /// A supervisor for the cell described by `config`, halted at `now_ns`.
     pub fn new(config: &CellConfig, now_ns: u64) -> Self {
         let b_t_k = config.calibration.kinect_in_base.to_pose();
+        let skeleton = streams::KINECT_SKELETON.spec;
+        let hold = hand::hold_ns(config.staleness_budget_ns(skeleton), skeleton.period_ns());
         Supervisor {
-            hand: HandTracker::new(config.supervisor, b_t_k, config.flank.distance_m),
+            hand: HandTracker::new(config.supervisor, b_t_k, config.flank.distance_m, hold),
             modes: ModeMachine::new(config.supervisor.sa_done_error, now_ns),
             rejected_hands: 0,
             accept_replayed: config.controller.accept_replayed_input,
@@ -106,7 +109,8 @@ mod tests {
         k.joints[c.supervisor.hand_joint] = [in_k.x, in_k.y, in_k.z];
         k.confidence = [1.0; shared_types::samples::SKELETON_JOINTS];
         (k.tracked, k.user_id) = (1, 1);
-        (k.header.source_time_ns, k.header.flags) = (t_ns, flags);
+        (k.header.source_time_ns, k.header.publish_time_ns) = (t_ns, t_ns);
+        k.header.flags = flags;
         k
     }
 

@@ -92,6 +92,16 @@ pub struct Observer {
 }
 
 impl Observer {
+    /// Screws in their holes and never touched, as the truth shows now.
+    pub fn untouched_screws(&self) -> usize {
+        let inserted = shared_types::samples::HoleState::Inserted as u32;
+        let shown = self.truth_holes.min(self.hole_states.len());
+        self.hole_states[..shown]
+            .iter()
+            .filter(|&&s| s == inserted)
+            .count()
+    }
+
     /// Opens the readers on `node`; `t0_ns` is the run's start.
     pub fn new(node: &CellNode, t0_ns: u64) -> Result<Observer, PortOpenError> {
         Ok(Observer {

@@ -51,6 +51,48 @@ pub struct Wall {
     pub participants: Vec<ParticipantWall>,
 }
 
+/// How the cell followed the hand: issue 19's stop-and-go.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HandEpisodes {
+    /// HA episodes (an episode still open at the end counts to the end).
+    pub episodes: usize,
+    /// Median length [s] (NaN with none).
+    pub p50_s: f64,
+    /// Shortest [s] (NaN with none).
+    pub min_s: f64,
+}
+
+impl HandEpisodes {
+    /// The HA episodes of `transitions`, a run that ended at `end_s`.
+    pub fn of(transitions: &[Transition], end_s: f64) -> HandEpisodes {
+        let mut lengths: Vec<f64> = Vec::new();
+        let mut since = None;
+        for t in transitions {
+            if t.to == "HA" && t.from != "HA" {
+                since = Some(t.t);
+            } else if t.from == "HA" && t.to != "HA" {
+                lengths.extend(since.take().map(|s| t.t - s));
+            }
+        }
+        lengths.extend(since.map(|s| end_s - s));
+        lengths.sort_unstable_by(f64::total_cmp);
+        let at = |i: usize| lengths.get(i).copied().unwrap_or(f64::NAN);
+        HandEpisodes {
+            episodes: lengths.len(),
+            p50_s: at(lengths.len().saturating_sub(1) / 2),
+            min_s: at(0),
+        }
+    }
+}
+
+/// HA → Halt transitions because the hand was lost.
+pub fn hand_losses(transitions: &[Transition]) -> usize {
+    transitions
+        .iter()
+        .filter(|t| t.from == "HA" && t.to == "Halt" && t.reason == "HandLost")
+        .count()
+}
+
 /// The run's outcome.
 #[derive(Debug, Serialize)]
 pub struct Summary {
@@ -62,6 +104,12 @@ pub struct Summary {
     pub screws_total: usize,
     /// Screws touched.
     pub screws_touched: usize,
+    /// Screws in their holes at the end and never touched.
+    pub screws_missed: usize,
+    /// HA → Halt transitions for `HandLost`.
+    pub hand_losses: usize,
+    /// The HA episodes' lengths.
+    pub ha_episode_s: HandEpisodes,
     /// Collisions.
     pub collisions: u64,
     /// The holes touched, in order.
@@ -106,6 +154,9 @@ impl Summary {
             scenario: scenario.to_string(),
             screws_total,
             screws_touched: observer.touches.len(),
+            screws_missed: observer.untouched_screws(),
+            hand_losses: hand_losses(&observer.transitions),
+            ha_episode_s: HandEpisodes::of(&observer.transitions, duration_s),
             collisions: observer.collisions,
             touched_holes: observer.touches.iter().map(|t| t.hole).collect(),
             final_offsets_mm: observer.touches.iter().map(|t| t.offset_mm).collect(),
@@ -137,5 +188,38 @@ impl Summary {
         let path = dir.join("summary.json");
         let json = serde_json::to_string_pretty(self)?;
         std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tr(t: f64, from: &'static str, to: &'static str, reason: &str) -> Transition {
+        Transition {
+            t,
+            from,
+            to,
+            reason: reason.into(),
+        }
+    }
+
+    #[test]
+    fn hand_episodes_and_losses_are_counted_from_the_transitions() {
+        let transitions = [
+            tr(1.0, "Halt", "HA", "HandSeen"),
+            tr(1.5, "HA", "Halt", "HandLost"),
+            tr(2.0, "Halt", "HA", "HandSeen"),
+            tr(4.0, "HA", "SA", "ScrewSeen"),
+            tr(9.0, "CT", "Halt", "TighteningDone"),
+            tr(10.0, "Halt", "HA", "HandSeen"),
+        ];
+        assert_eq!(hand_losses(&transitions), 1);
+        let e = HandEpisodes::of(&transitions, 13.0);
+        // 0.5 s, 2 s, and 3 s still open at the end.
+        assert_eq!((e.episodes, e.p50_s, e.min_s), (3, 2.0, 0.5));
+        let none = HandEpisodes::of(&[], 5.0);
+        assert_eq!(none.episodes, 0);
+        assert!(none.p50_s.is_nan() && none.min_s.is_nan());
     }
 }
