@@ -688,6 +688,26 @@ mod tests {
             .collect()
     }
 
+    /// The contents of `truth`'s holes after four images of `drawn` from a still camera.
+    fn contents_after_still_frames(
+        view: &View,
+        truth: &[Vector3<f64>],
+        drawn: &[(Vector3<f64>, f64)],
+    ) -> Vec<Option<Content>> {
+        let pixels = frame_with(view, drawn);
+        let mut t = tracker();
+        for k in 0..4 {
+            step_on(
+                &mut t,
+                view,
+                &pixels,
+                &seen(view, truth, Vector3::zeros()),
+                k,
+            );
+        }
+        contents(&t, truth)
+    }
+
     #[test]
     fn a_screw_in_place_before_the_first_look_is_inserted_and_its_peers_stay_empty() {
         let view = view_facing_flank(0.25, 0.0, 0.7);
@@ -697,18 +717,7 @@ mod tests {
             .enumerate()
             .map(|(i, b)| (*b, if i == 2 { SCREWED_LEVEL } else { EMPTY_LEVEL }))
             .collect();
-        let pixels = frame_with(&view, &drawn);
-        let mut t = tracker();
-        for k in 0..4 {
-            step_on(
-                &mut t,
-                &view,
-                &pixels,
-                &seen(&view, &truth, Vector3::zeros()),
-                k,
-            );
-        }
-        let c = contents(&t, &truth);
+        let c = contents_after_still_frames(&view, &truth, &drawn);
         assert!(matches!(c[2], Some(Content::Inserted { .. })), "{c:?}");
         for i in [0, 1, 3] {
             assert_eq!(c[i], Some(Content::Empty), "hole {i}: {c:?}");
@@ -719,18 +728,8 @@ mod tests {
     fn a_lone_hole_with_no_peer_is_never_called_inserted_at_first_sight() {
         let view = view_facing_flank(0.25, 0.0, 0.7);
         let truth = row(1, 0.04);
-        let pixels = frame_with(&view, &[(truth[0], SCREWED_LEVEL)]);
-        let mut t = tracker();
-        for k in 0..4 {
-            step_on(
-                &mut t,
-                &view,
-                &pixels,
-                &seen(&view, &truth, Vector3::zeros()),
-                k,
-            );
-        }
-        assert_eq!(contents(&t, &truth), vec![Some(Content::Empty)]);
+        let c = contents_after_still_frames(&view, &truth, &[(truth[0], SCREWED_LEVEL)]);
+        assert_eq!(c, vec![Some(Content::Empty)]);
     }
 
     #[test]
