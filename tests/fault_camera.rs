@@ -141,9 +141,21 @@ fn camera_kill(name: &str) -> Attempt<()> {
     );
 
     // The launcher restarts the camera; the operator re-arms; the run completes.
-    cell.wait_for(Duration::from_secs(60), "camera restart", |l| {
-        started(l, "camera").filter(|&p| p != camera)
-    });
+    // The launcher reports this halt and restarts the camera in either order (the restart
+    // came first once, when the halt fell near the end of the budget): take both lines before
+    // the re-arm, so that the report of this halt is never read as a later one.
+    let halt_line = "FAULT HALT: VisionStale";
+    let mut reported = cell.seen.iter().any(|l| l.contains(halt_line));
+    let mut restarted = false;
+    cell.wait_for(
+        Duration::from_secs(60),
+        "camera restart and halt report",
+        |l| {
+            restarted |= started(l, "camera").is_some_and(|p| p != camera);
+            reported |= l.contains(halt_line);
+            (restarted && reported).then_some(())
+        },
+    );
     assert!(rearm(&iso, &config_path), "cell rearm was refused for 30 s");
     // A later fault halt (a VM stall starving the robot side, say) latches too: the operator
     // re-arms it as well. It is reported, and it must not be the camera's again.
