@@ -80,21 +80,26 @@ pub struct InsertionRule {
 
 impl InsertionRule {
     fn brightened(&self, reference: f64, now: f64) -> bool {
-        now - reference >= self.min_brightening * (1.0 - reference).max(0.1)
+        self.rose(1.0, reference, now)
+    }
+
+    /// `now` is brighter than `reference` by `times` the rise.
+    fn rose(&self, times: f64, reference: f64, now: f64) -> bool {
+        now - reference >= times * self.min_brightening * (1.0 - reference).max(0.1)
     }
 
     /// Four times the rise, the whole area fraction a screw's tip covers head-on: for looks
     /// from different viewpoints, with no NCC between them, whose levels differ even for an
     /// unchanged hole (the tool beside it, a prediction off under a coarse calibration).
     fn much_brighter(&self, reference: f64, now: f64) -> bool {
-        now - reference >= 4.0 * self.min_brightening * (1.0 - reference).max(0.1)
+        self.rose(4.0, reference, now)
     }
 
     /// Twice the rise, half the tip's area fraction: against other holes of the same image,
     /// whose levels differ from this hole's by viewing angle and blur but not by lighting or
     /// calibration (a different viewpoint is what [`Self::much_brighter`] allows for).
     fn brighter_than_peers(&self, peers: f64, now: f64) -> bool {
-        now - peers >= 2.0 * self.min_brightening * (1.0 - peers).max(0.1)
+        self.rose(2.0, peers, now)
     }
 }
 
@@ -512,7 +517,8 @@ impl Suspect {
     }
 }
 
-fn in_image(p: &Vector2<f64>) -> bool {
+/// The image point lies in the image (its border included).
+pub fn in_image(p: &Vector2<f64>) -> bool {
     p.x >= 0.0 && p.y >= 0.0 && p.x <= IMAGE_WIDTH as f64 && p.y <= IMAGE_HEIGHT as f64
 }
 

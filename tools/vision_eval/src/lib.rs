@@ -25,7 +25,7 @@ pub mod trajectory;
 use cell_camera::scene::{truth_from_scenario, TruthBuildError};
 use cell_camera::{RenderError, RenderSetup, SimRenderer};
 use cell_screw_vision::{ScrewVision, VisionError};
-use scenes::{frame_time, in_clear_view, truth_model, Scene, ScheduledInsertion};
+use scenes::{frame_time, in_clear_view, in_image, truth_model, Scene, ScheduledInsertion};
 use shared_types::config::{CellConfig, ConfigError};
 use shared_types::samples::{encoding, CameraImage, HoleState, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::scenario::Scenario;
@@ -315,14 +315,8 @@ fn run_scene(
         let seen: Vec<Option<[f64; 2]>> = (0..holes)
             .map(|id| in_clear_view(scene, &truth, k, id))
             .collect();
-        let view = truth.view(&image.q_at_capture);
         let in_image: Vec<Option<[f64; 2]>> = (0..holes)
-            .map(|id| {
-                let p = view.project(&scene.scenario.flank.hole_position(id).into())?;
-                let inside = (0.0..=IMAGE_WIDTH as f64).contains(&p.x)
-                    && (0.0..=IMAGE_HEIGHT as f64).contains(&p.y);
-                inside.then_some([p.x, p.y])
-            })
+            .map(|id| in_image(scene, &truth, k, id))
             .collect();
         score.frame(scene, k, &vision, &seen, &labels.previous_seen);
         labels.note_insertions(scene, k, &vision, &in_image, score);

@@ -8,6 +8,7 @@
 use crate::trajectory::{flange_facing, reach, Glance, SineSweep, SEED_Q};
 use crate::EvalError;
 use cell_screw_vision::geometry::{CameraModel, ToolHull};
+use cell_screw_vision::track;
 use cell_screw_vision::track::{spot_of, Parts};
 use nalgebra::{Rotation3, Vector3};
 use shared_types::config::{CellConfig, PoseConfig};
@@ -351,6 +352,14 @@ pub fn frame_time(k: usize) -> f64 {
     k as f64 / FRAME_RATE_HZ
 }
 
+/// The hole's true image point at frame `k` when it is in the image at all.
+pub fn in_image(scene: &Scene, truth: &CameraModel, k: usize, id: usize) -> Option<[f64; 2]> {
+    let view = truth.view(&scene.sweep.at(frame_time(k)));
+    let b_x = Vector3::from(scene.scenario.flank.hole_position(id));
+    let p = view.project(&b_x).filter(track::in_image)?;
+    Some([p.x, p.y])
+}
+
 /// The hole's true image point at frame `k` when the pipeline can judge it: its patch (hole,
 /// where a screw's tip would show, and a margin) wholly in the image and clear of the tool.
 pub fn in_clear_view(scene: &Scene, truth: &CameraModel, k: usize, id: usize) -> Option<[f64; 2]> {
@@ -425,13 +434,6 @@ fn schedule_insertions(
     }
     // Seen empty (judged in a clear run), out of the image for two frames (so no look at all
     // can show the screw going in), then back in a clear run.
-    let view_of = |k: usize| truth.view(&scene.sweep.at(frame_time(k)));
-    let in_image = |id: usize, k: usize| {
-        let b_x = Vector3::from(scene.scenario.flank.hole_position(id));
-        view_of(k).project(&b_x).is_some_and(|p| {
-            (0.0..=IMAGE_WIDTH as f64).contains(&p.x) && (0.0..=IMAGE_HEIGHT as f64).contains(&p.y)
-        })
-    };
     'holes: for j in 0..holes {
         let id = (j + seed + 3) % holes;
         if !free(&out, id) {
@@ -441,7 +443,9 @@ fn schedule_insertions(
             continue;
         };
         for k in seen + INSERTION_VISIBLE_FRAMES + 1..frames {
-            if in_image(id, k - 1) || in_image(id, k) {
+            if in_image(scene, truth, k - 1, id).is_some()
+                || in_image(scene, truth, k, id).is_some()
+            {
                 continue;
             }
             if let Some(v) = (k + 1..frames).find(|&f| clear[id][f]) {
