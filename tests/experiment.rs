@@ -2,9 +2,12 @@
 //! real processes (world_sim, controller, supervisor, screw vision, camera and kinect sim
 //! sources), arms the controller once, and must touch 3 of 3 screws with no collision and
 //! every axis offset at or under 2 mm. Issue 17: the run leaves nothing in /dev/shm, and the
-//! cell serves screws the camera never saw go in (screws_in_place.toml).
+//! cell serves screws the camera never saw go in (screws_in_place.toml). Issue 19: screws put
+//! in while the arm tightens another are found by the supervisor's look-over
+//! (noisy_kinect_fast.toml).
 
-use cell_integration::{run_scenario, shipped_config, Isolation};
+use cell_integration::{run_scenario, shipped_config, workspace, Isolation};
+use shared_types::scenario::Scenario;
 use std::time::Duration;
 
 #[test]
@@ -39,7 +42,7 @@ fn three_screws_are_touched_without_collision() {
         .as_array()
         .unwrap()
         .iter()
-        .filter(|t| t["from"] == "HA" && t["to"] == "Halt" && t["reason"] == "HandLost")
+        .filter(|t| t["from"] == "HA" && (t["reason"] == "HandLost" || t["reason"] == "LookOver"))
         .count();
     assert_eq!(summary["hand_losses"], losses, "{summary}");
     assert_eq!(summary["screws_missed"], 0, "{summary}");
@@ -78,5 +81,47 @@ fn screws_the_camera_did_not_see_go_in_are_served() {
     }
     // The screw in place is found at the first images, before any hand shows up.
     assert_eq!(touched[0], 6, "{summary}");
+    assert!(run.status.success(), "cell run exited with {}", run.status);
+}
+
+/// Issue 19: with a noisy skeleton, each next screw goes in less than 3 s after the previous
+/// one was touched, more than two pitches away, while the arm tightens; the hand has left when
+/// CT ends, so only the look-over brings the camera to it. (With `look_over_s = 0` the same
+/// run ends 2 of 3.)
+#[test]
+fn a_screw_put_in_while_the_arm_tightens_another_is_found_by_the_look_over() {
+    let name = "noisy_kinect_fast";
+    let path = workspace().join(format!("deploy/scenarios/{name}.toml"));
+    let scenario: Scenario = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let iso = Isolation::new("fast");
+    let run = run_scenario(&iso, name, &shipped_config(), Duration::from_secs(600));
+    let summary = &run.summary;
+    run.assert_all_touched(3, 2.0);
+    let touched_at: Vec<f64> = summary["touched_at_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
+    let o = &scenario.operator;
+    let f = &scenario.flank;
+    for i in 1..o.insertions.len() {
+        // The scenario does what it says: fast, and far from the previous screw.
+        let gap = o.insertion_time(i) - touched_at[i - 1];
+        assert!(
+            gap > 0.0 && gap < 3.0,
+            "insertion {i} {gap:.2} s after the touch: {summary}"
+        );
+        let [a, b] = [i - 1, i].map(|j| f.hole_position(o.insertions[j].hole as usize));
+        let apart = ((a[0] - b[0]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+        assert!(apart > 2.0 * f.pitch_m, "holes {apart:.3} m apart");
+    }
+    let looked_over = summary["transitions"]
+        .as_array()
+        .unwrap()
+        .windows(2)
+        .filter(|w| w[0]["reason"] == "LookOver" && w[1]["to"] == "SA")
+        .count();
+    assert!(looked_over >= 1, "no screw found by a look-over: {summary}");
     assert!(run.status.success(), "cell run exited with {}", run.status);
 }

@@ -223,6 +223,21 @@ pub struct CameraConfig {
     pub cy: f64,
 }
 
+impl CameraConfig {
+    /// Nearest depth in C at which a point counts as visible [m].
+    pub const NEAR_PLANE_M: f64 = 0.005;
+
+    /// Projects `C_X` [m] to the image [px] (pinhole); `None` behind the near plane.
+    pub fn project(&self, c_x: &nalgebra::Vector3<f64>) -> Option<nalgebra::Vector2<f64>> {
+        (c_x.z >= Self::NEAR_PLANE_M).then(|| {
+            nalgebra::Vector2::new(
+                self.fx * c_x.x / c_x.z + self.cx,
+                self.fy * c_x.y / c_x.z + self.cy,
+            )
+        })
+    }
+}
+
 impl CheckConfig for CameraConfig {
     fn check(&self, key: &str) -> Result<(), ConfigError> {
         use crate::samples::{IMAGE_HEIGHT, IMAGE_WIDTH};
@@ -420,6 +435,14 @@ pub struct SupervisorConfig {
     /// SA hands over to CT when the controller's SA error falls below this, or when the
     /// target screw is occluded by the tool.
     pub sa_done_error: f64,
+    /// Hole tables, of images with a place in view, after which the place the operator
+    /// worked at counts as looked over (the supervisor's look-over).
+    pub look_over_images: u32,
+    /// Longest the arm looks for one place before giving it up [s]; 0 turns the look-over
+    /// off.
+    pub look_over_s: f64,
+    /// Shortest stay of the hand at one place that counts as working there [s].
+    pub look_over_stay_s: f64,
     /// SCHED_FIFO priority of the supervisor's loop, below the controller's: supervisor/mode
     /// is critical, and on a loaded 2-core VM a SCHED_OTHER supervisor was once starved past
     /// its 120 ms budget. It uses well under 1 % of a core, so it cannot starve anyone.
@@ -470,6 +493,19 @@ impl CheckConfig for SupervisorConfig {
         )?;
         check_number(&join(key, "hand_confirm_s"), self.hand_confirm_s, 0.0, 5.0)?;
         check_number(&join(key, "sa_done_error"), self.sa_done_error, 1e-6, 1.0)?;
+        check_number(
+            &join(key, "look_over_images"),
+            self.look_over_images.into(),
+            1.0,
+            1000.0,
+        )?;
+        check_number(&join(key, "look_over_s"), self.look_over_s, 0.0, 600.0)?;
+        check_number(
+            &join(key, "look_over_stay_s"),
+            self.look_over_stay_s,
+            0.0,
+            60.0,
+        )?;
         check_number(
             &join(key, "rt_priority"),
             self.rt_priority.into(),

@@ -16,6 +16,12 @@ pub const JOINTS: usize = 7;
 pub const IMAGE_WIDTH: usize = 1024;
 /// Camera image height [px].
 pub const IMAGE_HEIGHT: usize = 768;
+
+/// The image point lies in the image (its border included) [px].
+pub fn in_image(p: &nalgebra::Vector2<f64>) -> bool {
+    p.x >= 0.0 && p.y >= 0.0 && p.x <= IMAGE_WIDTH as f64 && p.y <= IMAGE_HEIGHT as f64
+}
+
 /// Bytes of one mono8 camera frame.
 pub const IMAGE_BYTES: usize = IMAGE_WIDTH * IMAGE_HEIGHT;
 /// Joints of a Kinect (OpenNI/NiTE) skeleton.
@@ -312,6 +318,10 @@ pub enum TransitionReason {
     ScrewReached = 5,
     TighteningDone = 6,
     ControllerHalted = 7,
+    /// HA towards a place the operator worked at that the camera has not looked at since.
+    LookOver = 8,
+    /// A look-over ended: the camera saw the place, or gave up on it.
+    LookedOver = 9,
 }
 
 impl TransitionReason {
@@ -327,16 +337,19 @@ impl TransitionReason {
             ScrewReached,
             TighteningDone,
             ControllerHalted,
+            LookOver,
+            LookedOver,
         ]
         .get(value as usize)
         .copied()
     }
 }
 
-/// supervisor/mode: the mode the controller must run, at 100 Hz and on every change.
+/// supervisor/mode: the mode the controller must run, at 100 Hz and on every change. (v3: the
+/// reasons `LookOver` and `LookedOver`, which a v2 reader would reject as unknown.)
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.SupervisorMode.v2")]
+#[type_name("robotcell.SupervisorMode.v3")]
 pub struct SupervisorMode {
     /// Common header.
     pub header: SampleHeader,
@@ -720,6 +733,10 @@ mod tests {
             assert_eq!(Refusal::from_wire(r as u32), Some(r));
         }
         assert_eq!(Refusal::from_wire(Refusal::ALL.len() as u32), None);
-        assert_eq!(TransitionReason::from_wire(8), None);
+        assert_eq!(
+            TransitionReason::from_wire(9),
+            Some(TransitionReason::LookedOver)
+        );
+        assert_eq!(TransitionReason::from_wire(10), None);
     }
 }

@@ -12,32 +12,9 @@ use shared_types::robot::{JointVector, Lwr4, Pose};
 
 /// Points on a projected circle; 16 keep the polygon area within 2.6 % of the ellipse's.
 const CIRCLE_POINTS: usize = 16;
-/// Nearest depth in C at which a point counts as visible [m].
-const NEAR_PLANE_M: f64 = 0.005;
 
-/// Pinhole intrinsics [px].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along x [px].
-    pub fx: f64,
-    /// Focal length along y [px].
-    pub fy: f64,
-    /// Principal point x [px].
-    pub cx: f64,
-    /// Principal point y [px].
-    pub cy: f64,
-}
-
-impl From<&CameraConfig> for Intrinsics {
-    fn from(c: &CameraConfig) -> Self {
-        Intrinsics {
-            fx: c.fx,
-            fy: c.fy,
-            cx: c.cx,
-            cy: c.cy,
-        }
-    }
-}
+/// Pinhole intrinsics [px]: the config's `[camera]`, which also projects.
+pub type Intrinsics = CameraConfig;
 
 /// What the cell knows of its camera, tool and flank: the robot model with the calibrated mounts,
 /// the intrinsics and the flank plane `y = flank_y` in B.
@@ -63,7 +40,7 @@ impl CameraModel {
         };
         CameraModel {
             robot,
-            intrinsics: Intrinsics::from(&config.camera),
+            intrinsics: config.camera,
             flank_y: config.flank.distance_m,
             tool_diameter_m: config.vision.tool_diameter_m,
         }
@@ -129,7 +106,7 @@ impl View {
         }
         // ray_c has z = 1, so s is also the depth C_Z of the intersection.
         let s = (self.flank_y - origin.y) / dir.y;
-        (s > NEAR_PLANE_M).then(|| origin + dir * s)
+        (s > CameraConfig::NEAR_PLANE_M).then(|| origin + dir * s)
     }
 
     /// Unit normal of the flank towards the robot (screws protrude along it), frame B.
@@ -139,14 +116,7 @@ impl View {
 
     /// Projects `C_X` [m] to the image [px]; `None` behind the near plane.
     pub fn project_camera_point(&self, c_x: &Vector3<f64>) -> Option<Vector2<f64>> {
-        if c_x.z < NEAR_PLANE_M {
-            return None;
-        }
-        let k = &self.intrinsics;
-        Some(Vector2::new(
-            k.fx * c_x.x / c_x.z + k.cx,
-            k.fy * c_x.y / c_x.z + k.cy,
-        ))
+        self.intrinsics.project(c_x)
     }
 
     /// Projects `B_X` [m] to the image [px]; `None` behind the near plane.
@@ -215,7 +185,7 @@ impl View {
 
 /// Clips segment `a`-`b` (in C) to the half-space in front of the near plane.
 fn clip_segment(a: Vector3<f64>, b: Vector3<f64>) -> (Option<Vector3<f64>>, Option<Vector3<f64>>) {
-    let near = NEAR_PLANE_M * 2.0;
+    let near = CameraConfig::NEAR_PLANE_M * 2.0;
     match (a.z >= near, b.z >= near) {
         (true, true) => (Some(a), Some(b)),
         (false, false) => (None, None),

@@ -34,7 +34,7 @@ use crate::drift::{FitRule, ViewDrift};
 use crate::geometry::{Footprint, ToolHull, View};
 use crate::patch::{GreyImage, Patch, Spot, PATCH_DIAMETERS};
 use nalgebra::{Vector2, Vector3};
-use shared_types::samples::{HoleState, IMAGE_HEIGHT, IMAGE_WIDTH, MAX_HOLES};
+use shared_types::samples::{HoleState, MAX_HOLES};
 
 /// Tentative plus confirmed tracks held at most.
 const MAX_TRACKS: usize = 2 * MAX_HOLES;
@@ -517,16 +517,14 @@ impl Suspect {
     }
 }
 
-/// The image point lies in the image (its border included).
-pub fn in_image(p: &Vector2<f64>) -> bool {
-    p.x >= 0.0 && p.y >= 0.0 && p.x <= IMAGE_WIDTH as f64 && p.y <= IMAGE_HEIGHT as f64
-}
+pub use shared_types::samples::in_image;
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::geometry::View;
     use crate::testing::view_facing_flank;
+    use shared_types::samples::{IMAGE_HEIGHT, IMAGE_WIDTH};
 
     const HOLE: f64 = 0.008;
 

@@ -196,6 +196,9 @@ mod tests {
             hand_filter_tau_s: 0.0,
             hand_confirm_s: 0.1,
             sa_done_error: 0.002,
+            look_over_images: 8,
+            look_over_s: 6.0,
+            look_over_stay_s: 1.0,
             rt_priority: 40,
         }
     }

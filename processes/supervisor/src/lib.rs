@@ -5,9 +5,11 @@
 #![warn(missing_docs)]
 
 pub mod hand;
+pub mod look_over;
 pub mod modes;
 
 use hand::HandTracker;
+use look_over::LookOver;
 use modes::{Cues, ModeMachine, ModeState};
 use shared_types::config::CellConfig;
 use shared_types::samples::{header_flags, ControllerStatus, KinectSkeleton, ScrewTable};
@@ -34,6 +36,8 @@ pub struct SupervisorInput<'a> {
 #[derive(Debug, Clone)]
 pub struct Supervisor {
     hand: HandTracker,
+    /// Places the operator worked at that the camera has not seen since.
+    pub look_over: LookOver,
     modes: ModeMachine,
     /// Skeleton samples that gave no hand, by cause, for the log.
     pub rejected_hands: u64,
@@ -49,6 +53,7 @@ impl Supervisor {
         let hold = hand::hold_ns(config.staleness_budget_ns(skeleton), skeleton.period_ns());
         Supervisor {
             hand: HandTracker::new(config.supervisor, b_t_k, config.flank.distance_m, hold),
+            look_over: LookOver::new(config),
             modes: ModeMachine::new(config.supervisor.sa_done_error, now_ns),
             rejected_hands: 0,
             accept_replayed: config.controller.accept_replayed_input,
@@ -71,9 +76,16 @@ impl Supervisor {
                 self.rejected_hands += 1;
             }
         }
+        let hand = self.hand.hand(input.now_ns);
+        self.look_over.track_hand(hand, input.now_ns);
+        let screws = input.screws.filter(|_| input.screws_fresh);
+        if let Some(t) = screws {
+            self.look_over.see(t);
+        }
         let cues = Cues {
-            hand: self.hand.hand(input.now_ns),
-            screws: input.screws.filter(|_| input.screws_fresh),
+            hand,
+            look_at: self.look_over.next(self.modes.looking(), input.now_ns),
+            screws,
             status: input.status,
             screws_fresh: input.screws_fresh,
             skeleton_fresh: input.skeleton_fresh,

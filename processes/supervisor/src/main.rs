@@ -61,6 +61,7 @@ fn run(args: Args) -> Result<()> {
     // readers reject, and publisher changes and restarts, at most once a second.
     let mut reported = [0u64; 3];
     let mut report_limit = RateLimit::new(1_000_000_000);
+    let mut last_places = (0, 0);
     cell_runtime::notify::ready();
     while shutdown.requested().is_none() {
         let now = timer.wait(&mut clock)?.now_ns;
@@ -108,6 +109,19 @@ fn run(args: Args) -> Result<()> {
         }
         let (state, changed) = supervisor.tick(&input);
         let state = *state;
+        let places = (
+            supervisor.look_over.places().count(),
+            supervisor.look_over.given_up,
+        );
+        if places != last_places {
+            let points: Vec<_> = supervisor.look_over.places().map(|p| p.point).collect();
+            tracing::info!(
+                "look-over: {} places to look over {points:.3?}, {} given up",
+                places.0,
+                places.1
+            );
+            last_places = places;
+        }
         if changed {
             tracing::info!(
                 "mode {} (reason {:?}, target {}, hand {:?})",

@@ -2,7 +2,9 @@
 //!
 //! - A non-tightened inserted screw seen by the camera starts SA (screw cues win over the
 //!   hand: an inserted screw is the operator's finished intention).
-//! - Otherwise a validated hand starts HA; with neither, the robot halts (eq. 8) and waits.
+//! - Otherwise a validated hand starts HA. With neither, a place the operator worked at and
+//!   the camera has not seen since is looked over (HA to that point, reason `LookOver`; see
+//!   [`crate::look_over`]); with nothing to look over, the robot halts (eq. 8) and waits.
 //! - SA hands over to CT once the controller reports the SA error below `sa_done_error`:
 //!   the end of SA must be reproducible, because CT replays the constant E,sa_T_E* (eq. 26).
 //!   The screw may already be occluded by the tool then; vision keeps its last position.
@@ -18,6 +20,8 @@ use shared_types::samples::{ControllerStatus, HoleState, Mode, ScrewTable, Trans
 pub struct Cues<'a> {
     /// The validated hand point on the flank, frame B.
     pub hand: Option<Vector3<f64>>,
+    /// A place to look over, frame B ([`crate::look_over::LookOver::next`]).
+    pub look_at: Option<Vector3<f64>>,
     /// The newest hole table.
     pub screws: Option<&'a ScrewTable>,
     /// The newest controller status.
@@ -106,10 +110,15 @@ impl ModeMachine {
     /// One decision; returns true if the mode or its target changed.
     pub fn step(&mut self, cues: &Cues) -> bool {
         let (mode, reason, target) = self.decide(cues);
-        if let Some(h) = cues.hand {
+        let looking = mode == Mode::HandApproach && reason == TransitionReason::LookOver;
+        if let Some(h) = if looking { cues.look_at } else { cues.hand } {
             self.state.hand_point = [h.x, h.y, h.z];
         }
-        let changed = mode != self.state.mode || target != self.state.target_hole;
+        // HA towards a hand and HA towards a place are told apart; other reasons only
+        // annotate a mode.
+        let s = &self.state;
+        let look_changed = (reason == TransitionReason::LookOver) != self.looking();
+        let changed = mode != s.mode || target != s.target_hole || look_changed;
         if changed {
             self.state.mode = mode;
             self.state.reason = reason;
@@ -147,6 +156,9 @@ impl ModeMachine {
             Mode::ScrewApproach => self.decide_from_cues(cues, TransitionReason::ScrewLost),
             // Likewise a silent Kinect in HA: the controller halts on it.
             Mode::HandApproach if !cues.skeleton_fresh => (s.mode, s.reason, s.target_hole),
+            Mode::HandApproach if self.looking() => {
+                self.decide_from_cues(cues, TransitionReason::LookedOver)
+            }
             Mode::HandApproach => self.decide_from_cues(cues, TransitionReason::HandLost),
             Mode::Halt => self.decide_from_cues(cues, s.reason),
         }
@@ -163,16 +175,24 @@ impl ModeMachine {
         }
         if cues.hand.is_some() {
             let reason = match self.state.mode {
-                Mode::HandApproach => self.state.reason,
+                Mode::HandApproach if !self.looking() => self.state.reason,
                 _ => TransitionReason::HandSeen,
             };
             return (Mode::HandApproach, reason, -1);
+        }
+        if cues.look_at.is_some() {
+            return (Mode::HandApproach, TransitionReason::LookOver, -1);
         }
         let reason = match self.state.mode {
             Mode::Halt => self.state.reason,
             _ => lost,
         };
         (Mode::Halt, reason, -1)
+    }
+
+    /// HA towards a place to look over, not a hand.
+    pub fn looking(&self) -> bool {
+        self.state.mode == Mode::HandApproach && self.state.reason == TransitionReason::LookOver
     }
 
     fn sa_done(&self, status: Option<&ControllerStatus>, hole: i32) -> bool {
@@ -216,6 +236,7 @@ mod tests {
     ) -> Cues<'a> {
         Cues {
             hand: hand.then(|| Vector3::new(0.0, -0.6, 0.5)),
+            look_at: None,
             screws,
             status: st,
             screws_fresh: true,
@@ -338,6 +359,49 @@ mod tests {
         assert_eq!(
             (m.state().mode, m.state().reason),
             (Mode::Halt, TransitionReason::ControllerHalted)
+        );
+    }
+
+    #[test]
+    fn with_nothing_to_do_the_arm_looks_over_a_place_and_a_hand_or_screw_takes_over() {
+        let mut m = ModeMachine::new(0.002, 0);
+        let place = Vector3::new(0.3, -0.6, 0.7);
+        let look = |at: Option<Vector3<f64>>, hand: bool, screws| Cues {
+            look_at: at,
+            ..cues(hand, screws, None)
+        };
+        assert!(m.step(&look(Some(place), false, None)));
+        assert_eq!(
+            (m.state().mode, m.state().reason, m.state().hand_point),
+            (
+                Mode::HandApproach,
+                TransitionReason::LookOver,
+                [0.3, -0.6, 0.7]
+            )
+        );
+        assert!(
+            m.step(&look(Some(place), true, None)),
+            "a hand ends the look-over"
+        );
+        assert_eq!(m.state().reason, TransitionReason::HandSeen);
+        assert_eq!(m.state().hand_point, [0.0, -0.6, 0.5]);
+        assert!(
+            m.step(&look(Some(place), false, None)),
+            "a lost hand leaves the place"
+        );
+        assert_eq!(m.state().reason, TransitionReason::LookOver);
+        assert!(m.step(&look(None, false, None)));
+        assert_eq!(
+            (m.state().mode, m.state().reason),
+            (Mode::Halt, TransitionReason::LookedOver)
+        );
+        let inserted = table(3, HoleState::Inserted);
+        m.step(&look(Some(place), false, None));
+        m.step(&look(Some(place), false, Some(&inserted)));
+        assert_eq!(
+            (m.state().mode, m.state().target_hole),
+            (Mode::ScrewApproach, 3),
+            "a screw seen while looking is served"
         );
     }
 }

@@ -255,7 +255,7 @@ pub const SCREW_TABLE: Layout = Layout {
 
 /// `SupervisorMode`.
 pub const SUPERVISOR_MODE: Layout = Layout {
-    type_name: "robotcell.SupervisorMode.v2",
+    type_name: "robotcell.SupervisorMode.v3",
     size: 88,
     fields: &[
         HEADER,

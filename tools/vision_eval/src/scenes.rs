@@ -341,7 +341,7 @@ pub fn truth_model(config: &CellConfig, scenario: &Scenario) -> CameraModel {
             e_t_tool: config.calibration.tool_in_flange.to_pose(),
             ..Lwr4::default()
         },
-        intrinsics: (&scenario.truth.camera).into(),
+        intrinsics: scenario.truth.camera,
         flank_y: scenario.flank.distance_m,
         tool_diameter_m: config.vision.tool_diameter_m,
     }

@@ -72,6 +72,8 @@ pub struct Observer {
     t0_ns: u64,
     mode: Mode,
     transitions_seen: u64,
+    /// The supervisor is looking over a place (HA, reason `LookOver`).
+    looking: bool,
     /// Mode changes.
     pub transitions: Vec<Transition>,
     /// Touched screws.
@@ -111,6 +113,7 @@ impl Observer {
             t0_ns,
             mode: Mode::Halt,
             transitions_seen: 0,
+            looking: false,
             transitions: Vec::new(),
             touches: Vec::new(),
             collisions: 0,
@@ -155,10 +158,14 @@ impl Observer {
         }
         self.transitions_seen = m.transition_count;
         let to = Mode::from_wire(m.mode).unwrap_or(Mode::Halt);
-        if to == self.mode {
+        let reason = TransitionReason::from_wire(m.reason);
+        // HA towards a hand and HA towards a place to look over are different motions.
+        let looking = reason == Some(TransitionReason::LookOver);
+        if to == self.mode && looking == self.looking {
             return;
         }
-        let reason = TransitionReason::from_wire(m.reason).map_or("?".into(), |r| format!("{r:?}"));
+        self.looking = looking;
+        let reason = reason.map_or("?".into(), |r| format!("{r:?}"));
         let t = self.t(m.header.source_time_ns);
         let error = self.last_status.map_or(0.0, |s| {
             s.task_error.iter().map(|e| e * e).sum::<f64>().sqrt()

@@ -68,9 +68,9 @@ impl HandEpisodes {
         let mut lengths: Vec<f64> = Vec::new();
         let mut since = None;
         for t in transitions {
-            if t.to == "HA" && t.from != "HA" {
-                since = Some(t.t);
-            } else if t.from == "HA" && t.to != "HA" {
+            if follows_hand(t) {
+                since.get_or_insert(t.t);
+            } else {
                 lengths.extend(since.take().map(|s| t.t - s));
             }
         }
@@ -85,11 +85,17 @@ impl HandEpisodes {
     }
 }
 
-/// HA → Halt transitions because the hand was lost.
+/// The transition starts HA towards the hand (not a look-over).
+fn follows_hand(t: &Transition) -> bool {
+    t.to == "HA" && t.reason != "LookOver"
+}
+
+/// HA towards the hand ended because the hand was lost: to Halt (`HandLost`) or to a
+/// look-over of where it was (`LookOver`).
 pub fn hand_losses(transitions: &[Transition]) -> usize {
     transitions
         .iter()
-        .filter(|t| t.from == "HA" && t.to == "Halt" && t.reason == "HandLost")
+        .filter(|t| t.from == "HA" && matches!(t.reason.as_str(), "HandLost" | "LookOver"))
         .count()
 }
 
@@ -106,7 +112,7 @@ pub struct Summary {
     pub screws_touched: usize,
     /// Screws in their holes at the end and never touched.
     pub screws_missed: usize,
-    /// HA → Halt transitions for `HandLost`.
+    /// HA towards the hand ended by `HandLost`, to Halt or to a look-over.
     pub hand_losses: usize,
     /// The HA episodes' lengths.
     pub ha_episode_s: HandEpisodes,
@@ -114,6 +120,8 @@ pub struct Summary {
     pub collisions: u64,
     /// The holes touched, in order.
     pub touched_holes: Vec<u32>,
+    /// When each was touched [s since the start], in `touched_holes`' order.
+    pub touched_at_s: Vec<f64>,
     /// Axis offsets at each touch [mm].
     pub final_offsets_mm: Vec<f64>,
     /// Every offset at or under [`OFFSET_GOAL_MM`].
@@ -159,6 +167,7 @@ impl Summary {
             ha_episode_s: HandEpisodes::of(&observer.transitions, duration_s),
             collisions: observer.collisions,
             touched_holes: observer.touches.iter().map(|t| t.hole).collect(),
+            touched_at_s: observer.touches.iter().map(|t| t.t).collect(),
             final_offsets_mm: observer.touches.iter().map(|t| t.offset_mm).collect(),
             offsets_within_2mm: observer
                 .touches
@@ -213,11 +222,17 @@ mod tests {
             tr(4.0, "HA", "SA", "ScrewSeen"),
             tr(9.0, "CT", "Halt", "TighteningDone"),
             tr(10.0, "Halt", "HA", "HandSeen"),
+            tr(11.0, "HA", "HA", "LookOver"),
+            tr(12.0, "HA", "HA", "HandSeen"),
+            tr(13.0, "HA", "Halt", "HandLost"),
+            tr(14.0, "Halt", "HA", "LookOver"),
+            tr(15.0, "HA", "Halt", "LookedOver"),
+            tr(16.0, "Halt", "HA", "HandSeen"),
         ];
-        assert_eq!(hand_losses(&transitions), 1);
-        let e = HandEpisodes::of(&transitions, 13.0);
-        // 0.5 s, 2 s, and 3 s still open at the end.
-        assert_eq!((e.episodes, e.p50_s, e.min_s), (3, 2.0, 0.5));
+        assert_eq!(hand_losses(&transitions), 3);
+        let e = HandEpisodes::of(&transitions, 19.0);
+        // 0.5, 2, 1 and 1 s, and 3 s still open at the end; the look-overs are not episodes.
+        assert_eq!((e.episodes, e.p50_s, e.min_s), (5, 1.0, 0.5));
         let none = HandEpisodes::of(&[], 5.0);
         assert_eq!(none.episodes, 0);
         assert!(none.p50_s.is_nan() && none.min_s.is_nan());
