@@ -6,7 +6,7 @@
 //! in while the arm tightens another are found by the supervisor's look-over
 //! (noisy_kinect_fast.toml).
 
-use cell_integration::{run_scenario, shipped_config, workspace, Isolation};
+use cell_integration::{bin, run_scenario, shipped_config, workspace, Isolation};
 use shared_types::scenario::Scenario;
 use std::time::Duration;
 
@@ -124,4 +124,18 @@ fn a_screw_put_in_while_the_arm_tightens_another_is_found_by_the_look_over() {
         .count();
     assert!(looked_over >= 1, "no screw found by a look-over: {summary}");
     assert!(run.status.success(), "cell run exited with {}", run.status);
+    // `cell eval recording` gives the same counts from the run's recording.
+    let mcap = iso.dir.path().join("out/cell.mcap");
+    let eval = std::process::Command::new(bin("cell"))
+        .args(["eval", "recording", "--json", "--config"])
+        .arg(shipped_config())
+        .arg(&mcap)
+        .output()
+        .unwrap();
+    let line = String::from_utf8_lossy(&eval.stdout);
+    let recorded: serde_json::Value = serde_json::from_str(line.trim())
+        .unwrap_or_else(|e| panic!("{e}: {line}{}", String::from_utf8_lossy(&eval.stderr)));
+    for key in ["hand_losses", "ha_episode_s", "screws_missed"] {
+        assert_eq!(recorded[key], summary[key], "{key}: {line}");
+    }
 }

@@ -115,7 +115,7 @@ pub fn bench(args: BenchVisionArgs) -> Result<i32> {
 #[command(
     after_help = "Example:\n  cell run --scenario deploy/scenarios/calibration_error.toml --out out/cal\n  \
 cell eval recording out/cal/cell.mcap --json --plot out/cal/vision.png\n\n\
-Needs the raw camera/image, controller/status and world/truth channels (a simulated run recorded \
+Needs the raw camera/image, controller/status, world/truth and supervisor/mode channels (a simulated run recorded \
 by `cell tap`). Exit code 1 when an insertion was missed or falsely seen."
 )]
 pub struct EvalRecordingArgs {
@@ -136,28 +136,48 @@ pub struct EvalRecordingArgs {
 /// Re-runs screw vision on a recording and scores it; exit code 1 on a missed or false
 /// insertion.
 pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
+    use crate::launcher::{observe::RunLog, summary::HandCounts};
     use cell_recorder::read::{decode, for_each_raw, require_streams};
     use cell_vision_eval::recording::RecordingScore;
-    use shared_types::samples::{CameraImage, ControllerStatus, WorldTruth};
-    use shared_types::streams::{CAMERA_IMAGE, CONTROLLER_STATUS, WORLD_TRUTH};
+    use shared_types::samples::{
+        CameraImage, ControllerStatus, SampleHeader, SupervisorMode, WorldTruth,
+    };
+    use shared_types::streams::{CAMERA_IMAGE, CONTROLLER_STATUS, SUPERVISOR_MODE, WORLD_TRUTH};
 
     let config: CellConfig = cell_runtime::config::load(&args.config)?;
     let names = [
         CAMERA_IMAGE.spec.name,
         CONTROLLER_STATUS.spec.name,
         WORLD_TRUTH.spec.name,
+        SUPERVISOR_MODE.spec.name,
     ];
     let mut score = RecordingScore::new(cell_screw_vision::ScrewVision::new(&config)?);
     let mut truth: Option<Box<WorldTruth>> = None;
     let mut tightened_mask = 0u64;
     let mut image: Box<CameraImage> = bytemuck::zeroed_box();
+    // The run as `cell run` saw it, for issue 19's counts: times from the first sample.
+    let mut log: Option<RunLog> = None;
+    let mut last_ns = 0;
+    let quiet = &mut |_: String| {};
     let summary = for_each_raw::<anyhow::Error>(&args.mcap, &|t| names.contains(&t), |raw| {
+        // Every payload starts with its header.
+        let header_bytes = &raw.data[..std::mem::size_of::<SampleHeader>()];
+        let source_ns = bytemuck::pod_read_unaligned::<SampleHeader>(header_bytes).source_time_ns;
+        let run = log.get_or_insert_with(|| RunLog::new(source_ns));
+        last_ns = last_ns.max(source_ns);
         match raw.spec.name {
+            n if n == SUPERVISOR_MODE.spec.name => {
+                run.on_mode(&decode::<SupervisorMode>(&raw), quiet);
+            }
             n if n == WORLD_TRUTH.spec.name => {
-                truth = Some(Box::new(decode::<WorldTruth>(&raw)));
+                let w = decode::<WorldTruth>(&raw);
+                run.on_truth(&w, quiet);
+                truth = Some(Box::new(w));
             }
             n if n == CONTROLLER_STATUS.spec.name => {
-                tightened_mask = decode::<ControllerStatus>(&raw).tightened_mask;
+                let status = decode::<ControllerStatus>(&raw);
+                run.on_status(&status, quiet);
+                tightened_mask = status.tightened_mask;
             }
             _ => {
                 let Some(truth) = truth.as_deref() else {
@@ -175,14 +195,30 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     })?;
     require_streams(&args.mcap, &summary, &names)?;
     let e = score.finish();
+    let hand = log.map(|run| {
+        let end_s = last_ns.saturating_sub(run.t0_ns()) as f64 / 1e9;
+        HandCounts::of(&run, end_s)
+    });
     if let Some(png) = &args.plot {
         crate::recording_plot::timeline(png, &e)?;
         eprintln!("eval recording: timeline in {}", png.display());
     }
     if args.json {
-        println!("{}", serde_json::to_string(&e)?);
+        let mut line = serde_json::to_value(&e)?;
+        if let (Some(h), Some(map)) = (hand, line.as_object_mut()) {
+            map.extend(
+                serde_json::to_value(h)?
+                    .as_object()
+                    .cloned()
+                    .unwrap_or_default(),
+            );
+        }
+        println!("{line}");
     } else {
         println!("{e:#?}");
+        if let Some(h) = hand {
+            println!("{h:#?}");
+        }
     }
     Ok(if e.missed.is_empty() && e.false_insertions.is_empty() {
         0

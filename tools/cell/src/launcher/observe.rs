@@ -64,11 +64,25 @@ pub struct ControllerWall {
     pub step_p99_us: f64,
 }
 
-/// Reads the streams of a running cell.
+/// Reads the streams of a running cell into a [`RunLog`].
 pub struct Observer {
     modes: Every<SupervisorMode>,
     status: Every<ControllerStatus>,
     truth: Every<WorldTruth>,
+    /// What was seen.
+    pub log: RunLog,
+}
+
+impl std::ops::Deref for Observer {
+    type Target = RunLog;
+    fn deref(&self) -> &RunLog {
+        &self.log
+    }
+}
+
+/// What a run did, from its supervisor/mode, controller/status and world/truth samples: live
+/// ([`Observer`]) or from a recording (`cell eval recording`).
+pub struct RunLog {
     t0_ns: u64,
     mode: Mode,
     transitions_seen: u64,
@@ -94,6 +108,37 @@ pub struct Observer {
 }
 
 impl Observer {
+    /// Opens the readers on `node`; `t0_ns` is the run's start.
+    pub fn new(node: &CellNode, t0_ns: u64) -> Result<Observer, PortOpenError> {
+        Ok(Observer {
+            modes: node.every(&streams::SUPERVISOR_MODE)?,
+            status: node.every(&streams::CONTROLLER_STATUS)?,
+            truth: node.every(&streams::WORLD_TRUTH)?,
+            log: RunLog::new(t0_ns),
+        })
+    }
+
+    /// Takes everything new; calls `say` with a line per event.
+    pub fn poll(&mut self, now_ns: u64, say: &mut dyn FnMut(String)) {
+        let mut modes = Vec::new();
+        self.modes.drain(now_ns, |m| modes.push(*m));
+        for m in modes {
+            self.log.on_mode(&m, say);
+        }
+        let mut statuses = Vec::new();
+        self.status.drain(now_ns, |s| statuses.push(*s));
+        for s in statuses {
+            self.log.on_status(&s, say);
+        }
+        let mut truths = Vec::new();
+        self.truth.drain(now_ns, |w| truths.push(*w));
+        for w in truths {
+            self.log.on_truth(&w, say);
+        }
+    }
+}
+
+impl RunLog {
     /// Screws in their holes and never touched, as the truth shows now.
     pub fn untouched_screws(&self) -> usize {
         let inserted = shared_types::samples::HoleState::Inserted as u32;
@@ -104,12 +149,9 @@ impl Observer {
             .count()
     }
 
-    /// Opens the readers on `node`; `t0_ns` is the run's start.
-    pub fn new(node: &CellNode, t0_ns: u64) -> Result<Observer, PortOpenError> {
-        Ok(Observer {
-            modes: node.every(&streams::SUPERVISOR_MODE)?,
-            status: node.every(&streams::CONTROLLER_STATUS)?,
-            truth: node.every(&streams::WORLD_TRUTH)?,
+    /// An empty log of a run that started at `t0_ns`.
+    pub fn new(t0_ns: u64) -> RunLog {
+        RunLog {
             t0_ns,
             mode: Mode::Halt,
             transitions_seen: 0,
@@ -125,33 +167,20 @@ impl Observer {
             hole_states: [0; shared_types::samples::MAX_HOLES],
             last_contact: (contact::NONE, -1, [0.0; 3]),
             truth_holes: 0,
-        })
+        }
+    }
+
+    /// The run's start [ns].
+    pub fn t0_ns(&self) -> u64 {
+        self.t0_ns
     }
 
     fn t(&self, ns: u64) -> f64 {
         ns.saturating_sub(self.t0_ns) as f64 / 1e9
     }
 
-    /// Takes everything new; calls `say` with a line per event.
-    pub fn poll(&mut self, now_ns: u64, say: &mut dyn FnMut(String)) {
-        let mut modes = Vec::new();
-        self.modes.drain(now_ns, |m| modes.push(*m));
-        for m in modes {
-            self.on_mode(&m, say);
-        }
-        let mut statuses = Vec::new();
-        self.status.drain(now_ns, |s| statuses.push(*s));
-        for s in statuses {
-            self.on_status(&s, say);
-        }
-        let mut truths = Vec::new();
-        self.truth.drain(now_ns, |w| truths.push(*w));
-        for w in truths {
-            self.on_truth(&w, say);
-        }
-    }
-
-    fn on_mode(&mut self, m: &SupervisorMode, say: &mut dyn FnMut(String)) {
+    /// Takes a supervisor/mode sample.
+    pub fn on_mode(&mut self, m: &SupervisorMode, say: &mut dyn FnMut(String)) {
         if m.transition_count == self.transitions_seen && Mode::from_wire(m.mode) == Some(self.mode)
         {
             return;
@@ -185,7 +214,8 @@ impl Observer {
         self.mode = to;
     }
 
-    fn on_status(&mut self, s: &ControllerStatus, say: &mut dyn FnMut(String)) {
+    /// Takes a controller/status sample.
+    pub fn on_status(&mut self, s: &ControllerStatus, say: &mut dyn FnMut(String)) {
         self.first_status
             .get_or_insert((s.header.source_time_ns, s.ticks));
         self.compute_ns.push(s.compute_ns);
@@ -211,7 +241,8 @@ impl Observer {
         self.last_status = Some(*s);
     }
 
-    fn on_truth(&mut self, w: &WorldTruth, say: &mut dyn FnMut(String)) {
+    /// Takes a world/truth sample.
+    pub fn on_truth(&mut self, w: &WorldTruth, say: &mut dyn FnMut(String)) {
         let t = self.t(w.header.source_time_ns);
         self.truth_holes = w.hole_count as usize;
         for hole in &w.holes[..w.hole_count as usize] {

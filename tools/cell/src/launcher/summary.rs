@@ -1,6 +1,6 @@
 //! `summary.json` of a `cell run`: what the experiment achieved.
 
-use super::observe::{ControllerSummary, ControllerWall, FaultHalt, Observer, Transition};
+use super::observe::{ControllerSummary, ControllerWall, FaultHalt, Observer, RunLog, Transition};
 use anyhow::{Context, Result};
 use cell_runtime::sim_clock::ParticipantInfo;
 use serde::Serialize;
@@ -99,6 +99,29 @@ pub fn hand_losses(transitions: &[Transition]) -> usize {
         .count()
 }
 
+/// How the cell followed the hand and whether it left screws behind (issue 19), the same
+/// for `summary.json` and `cell eval recording`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HandCounts {
+    /// Screws in their holes at the end and never touched.
+    pub screws_missed: usize,
+    /// HA towards the hand ended by `HandLost`, to Halt or to a look-over.
+    pub hand_losses: usize,
+    /// The HA episodes' lengths.
+    pub ha_episode_s: HandEpisodes,
+}
+
+impl HandCounts {
+    /// The counts of `log`, a run that ended at `end_s` [s since its start].
+    pub fn of(log: &RunLog, end_s: f64) -> HandCounts {
+        HandCounts {
+            screws_missed: log.untouched_screws(),
+            hand_losses: hand_losses(&log.transitions),
+            ha_episode_s: HandEpisodes::of(&log.transitions, end_s),
+        }
+    }
+}
+
 /// The run's outcome.
 #[derive(Debug, Serialize)]
 pub struct Summary {
@@ -110,12 +133,9 @@ pub struct Summary {
     pub screws_total: usize,
     /// Screws touched.
     pub screws_touched: usize,
-    /// Screws in their holes at the end and never touched.
-    pub screws_missed: usize,
-    /// HA towards the hand ended by `HandLost`, to Halt or to a look-over.
-    pub hand_losses: usize,
-    /// The HA episodes' lengths.
-    pub ha_episode_s: HandEpisodes,
+    /// Issue 19's counts.
+    #[serde(flatten)]
+    pub hand: HandCounts,
     /// Collisions.
     pub collisions: u64,
     /// The holes touched, in order.
@@ -162,9 +182,7 @@ impl Summary {
             scenario: scenario.to_string(),
             screws_total,
             screws_touched: observer.touches.len(),
-            screws_missed: observer.untouched_screws(),
-            hand_losses: hand_losses(&observer.transitions),
-            ha_episode_s: HandEpisodes::of(&observer.transitions, duration_s),
+            hand: HandCounts::of(observer, duration_s),
             collisions: observer.collisions,
             touched_holes: observer.touches.iter().map(|t| t.hole).collect(),
             touched_at_s: observer.touches.iter().map(|t| t.t).collect(),
