@@ -86,8 +86,8 @@ fn screws_the_camera_did_not_see_go_in_are_served() {
 
 /// Issue 19: with a noisy skeleton, each next screw goes in less than 3 s after the previous
 /// one was touched, more than two pitches away, while the arm tightens; the hand has left when
-/// CT ends, so only the look-over brings the camera to it. (With `look_over_s = 0` the same
-/// run ends 2 of 3.)
+/// CT ends, so the look-over brings the camera to it. (With `look_over_s = 0` no transition
+/// is a look-over, and the second screw waits in Halt until the hand comes back.)
 #[test]
 fn a_screw_put_in_while_the_arm_tightens_another_is_found_by_the_look_over() {
     let name = "noisy_kinect_fast";
