@@ -6,7 +6,7 @@
 //! in while the arm tightens another are found by the supervisor's look-over
 //! (noisy_kinect_fast.toml).
 
-use cell_integration::{bin, run_scenario, shipped_config, workspace, Isolation};
+use cell_integration::{bin, run_scenario, shipped_config, shipped_scenario, Isolation};
 use shared_types::scenario::Scenario;
 use std::time::Duration;
 
@@ -91,7 +91,7 @@ fn screws_the_camera_did_not_see_go_in_are_served() {
 #[test]
 fn a_screw_put_in_while_the_arm_tightens_another_is_found_by_the_look_over() {
     let name = "noisy_kinect_fast";
-    let path = workspace().join(format!("deploy/scenarios/{name}.toml"));
+    let path = shipped_scenario(name);
     let scenario: Scenario = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let iso = Isolation::new("fast");
     let run = run_scenario(&iso, name, &shipped_config(), Duration::from_secs(600));

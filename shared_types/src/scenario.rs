@@ -215,6 +215,49 @@ pub struct TruthSection {
     pub camera: CameraConfig,
 }
 
+/// What a glitching skeleton stream does, every second frame (`[kinect_glitch] pattern`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GlitchPattern {
+    /// The frame says no user is tracked: valid and invalid samples alternate.
+    Flicker,
+    /// The hand joint sits `teleport_m` away along base X: the hand jumps back and forth
+    /// between two points.
+    Teleport,
+}
+
+/// `[kinect_glitch]` (optional): bad skeleton input on purpose, on top of `[noise]`, to show
+/// what the arm does with it (issue 19's bad input). Draws nothing from the seed, so a run
+/// with a glitch meets the same noise as the run without.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct KinectGlitchSection {
+    /// What every second frame becomes.
+    pub pattern: GlitchPattern,
+    /// When the glitch begins, from the Kinect's first frame [s].
+    #[serde(default)]
+    pub from_s: f64,
+    /// How far the hand jumps, along base X [m] (`teleport` only).
+    #[serde(default)]
+    pub teleport_m: f64,
+}
+
+impl CheckConfig for KinectGlitchSection {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        check_number(&format!("{key}.from_s"), self.from_s, 0.0, 3600.0)?;
+        match self.pattern {
+            GlitchPattern::Teleport => {
+                check_number(&format!("{key}.teleport_m"), self.teleport_m, 0.001, 2.0)
+            }
+            GlitchPattern::Flicker if self.teleport_m != 0.0 => Err(ConfigError::new(
+                format!("{key}.teleport_m"),
+                "only pattern = \"teleport\" moves the hand",
+            )),
+            GlitchPattern::Flicker => Ok(()),
+        }
+    }
+}
+
 /// A whole scenario file.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -233,6 +276,9 @@ pub struct Scenario {
     pub lighting: LightingSection,
     /// `[truth]`.
     pub truth: TruthSection,
+    /// `[kinect_glitch]`, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kinect_glitch: Option<KinectGlitchSection>,
 }
 
 fn check_probability(key: &str, p: f64) -> Result<(), ConfigError> {
@@ -266,7 +312,9 @@ impl CheckConfig for Scenario {
             .camera_in_flange
             .check("truth.camera_in_flange")?;
         self.truth.kinect_in_base.check("truth.kinect_in_base")?;
-        self.truth.camera.check("truth.camera")
+        self.truth.camera.check("truth.camera")?;
+        self.kinect_glitch
+            .map_or(Ok(()), |g| g.check("kinect_glitch"))
     }
 }
 
@@ -408,5 +456,37 @@ mod tests {
         assert!(s.check("").is_ok(), "a screw in place is work enough");
         s.operator.in_place.clear();
         assert_eq!(s.check("").unwrap_err().key, "operator.insert");
+    }
+
+    #[test]
+    fn a_kinect_glitch_is_optional_parsed_and_checked() {
+        assert_eq!(three_screws().kinect_glitch, None);
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/scenarios/three_screws.toml"
+        );
+        let text = std::fs::read_to_string(path).unwrap();
+        let with = |glitch: &str| -> Result<Scenario, String> {
+            let s: Scenario = toml::from_str(&format!("{text}\n[kinect_glitch]\n{glitch}\n"))
+                .map_err(|e| e.to_string())?;
+            s.check("").map_err(|e| e.to_string())?;
+            Ok(s)
+        };
+        let teleport = with("pattern = \"teleport\"\nfrom_s = 4.5\nteleport_m = 0.3").unwrap();
+        let expected = KinectGlitchSection {
+            pattern: GlitchPattern::Teleport,
+            from_s: 4.5,
+            teleport_m: 0.3,
+        };
+        assert_eq!(teleport.kinect_glitch, Some(expected));
+        assert!(with("pattern = \"flicker\"").is_ok());
+        let e = with("pattern = \"teleport\"").unwrap_err();
+        assert!(e.contains("kinect_glitch.teleport_m"), "{e}");
+        let e = with("pattern = \"flicker\"\nteleport_m = 0.2").unwrap_err();
+        assert!(e.contains("only pattern = \"teleport\""), "{e}");
+        let e = with("pattern = \"freeze\"").unwrap_err();
+        assert!(e.contains("freeze") && e.contains("flicker"), "{e}");
+        let e = with("pattern = \"flicker\"\nfrom_s = -1.0").unwrap_err();
+        assert!(e.contains("kinect_glitch.from_s"), "{e}");
     }
 }

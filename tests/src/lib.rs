@@ -239,10 +239,24 @@ pub fn run_scenario(iso: &Isolation, name: &str, config: &Path, timeout: Duratio
     run_scenario_with(iso, name, config, &[], timeout, |_| {})
 }
 
+/// The shipped scenario `deploy/scenarios/NAME.toml`.
+pub fn shipped_scenario(name: &str) -> PathBuf {
+    workspace().join(format!("deploy/scenarios/{name}.toml"))
+}
+
 /// `cell run --scenario deploy/scenarios/NAME.toml` as a child, with `extra` arguments.
 pub fn start_scenario(iso: &Isolation, name: &str, config: &Path, extra: &[&str]) -> Proc {
+    start_scenario_file(iso, &shipped_scenario(name), config, extra)
+}
+
+/// `cell run --scenario SCENARIO` as a child, with `extra` arguments.
+pub fn start_scenario_file(
+    iso: &Isolation,
+    scenario: &Path,
+    config: &Path,
+    extra: &[&str],
+) -> Proc {
     let out = iso.dir.path().join("out");
-    let scenario = workspace().join(format!("deploy/scenarios/{name}.toml"));
     let mut args = vec!["run".to_string(), "--scenario".into()];
     args.push(scenario.display().to_string());
     args.extend(["--out".to_string(), out.display().to_string()]);
@@ -261,9 +275,21 @@ pub fn run_scenario_with(
     timeout: Duration,
     during: impl FnOnce(&mut Proc),
 ) -> ScenarioRun {
+    run_scenario_file(iso, &shipped_scenario(name), config, extra, timeout, during)
+}
+
+/// As [`run_scenario_with`], for any scenario file.
+pub fn run_scenario_file(
+    iso: &Isolation,
+    scenario: &Path,
+    config: &Path,
+    extra: &[&str],
+    timeout: Duration,
+    during: impl FnOnce(&mut Proc),
+) -> ScenarioRun {
     let out = iso.dir.path().join("out");
     let _ = std::fs::remove_file(out.join("summary.json"));
-    let mut cell = start_scenario(iso, name, config, extra);
+    let mut cell = start_scenario_file(iso, scenario, config, extra);
     during(&mut cell);
     let status = cell.wait_exit(timeout);
     cell.rest();

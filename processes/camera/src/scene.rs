@@ -129,5 +129,6 @@ pub fn reference_scenario() -> Scenario {
                 cy: 384.0,
             },
         },
+        kinect_glitch: None,
     }
 }

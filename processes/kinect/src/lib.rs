@@ -2,7 +2,8 @@
 //! (DESIGN sections 1 and 5; paper section IV-A).
 //!
 //! - [`body`]: a plausible 15-joint operator around a hand point;
-//! - [`sim`]: [`SkeletonSim`], the sim Kinect (noise, latency, dropouts, wrong tracks);
+//! - [`sim`]: [`SkeletonSim`], the sim Kinect (noise, latency, dropouts, wrong tracks, and
+//!   glitches on purpose);
 //! - [`udp`]: strict parsing of the bridge's JSON datagrams.
 //!
 //! ```
@@ -14,6 +15,7 @@
 //!     seed: 1, sigma_m: 0.015, latency_ns: 0, dropout: 0.0, wrong_track: 0.0,
 //!     kinect_in_base: PoseConfig { translation: [0.0, -2.0, 1.2],
 //!         rotation: [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]] },
+//!     glitch: None,
 //! };
 //! let mut sim = SkeletonSim::new(setup)?;
 //! sim.push_truth(HandTruth { time_ns: 0, hand: [0.0, -0.65, 0.5], present: true });

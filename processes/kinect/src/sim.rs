@@ -13,7 +13,7 @@ use rand_distr::{Distribution, Normal};
 use shared_types::config::{check_number, ConfigError, PoseConfig};
 use shared_types::robot::Pose;
 use shared_types::samples::{KinectSkeleton, SkeletonJoint as J, SKELETON_JOINTS};
-use shared_types::scenario::Scenario;
+use shared_types::scenario::{GlitchPattern, KinectGlitchSection, Scenario};
 
 /// Truth samples kept for the latency: 128 at world/truth's 100 Hz cover 1.28 s, more than
 /// the longest latency a scenario may ask for (1 s).
@@ -40,6 +40,8 @@ pub struct KinectSimSetup {
     pub wrong_track: f64,
     /// True `B_T_K`.
     pub kinect_in_base: PoseConfig,
+    /// Bad input on purpose (scenario `[kinect_glitch]`), if any.
+    pub glitch: Option<KinectGlitchSection>,
 }
 
 impl KinectSimSetup {
@@ -52,6 +54,7 @@ impl KinectSimSetup {
             dropout: s.noise.kinect_dropout,
             wrong_track: s.noise.kinect_wrong_track,
             kinect_in_base: s.truth.kinect_in_base,
+            glitch: s.kinect_glitch,
         }
     }
 
@@ -66,6 +69,9 @@ impl KinectSimSetup {
         )?;
         check_number("noise.kinect_dropout", self.dropout, 0.0, 1.0)?;
         check_number("noise.kinect_wrong_track", self.wrong_track, 0.0, 1.0)?;
+        if let Some(g) = self.glitch {
+            g.check("kinect_glitch")?;
+        }
         self.kinect_in_base.check("truth.kinect_in_base")
     }
 }
@@ -122,6 +128,10 @@ pub struct SkeletonSim {
     wrong: Option<WrongTrack>,
     user_id: u32,
     counters: SimCounters,
+    /// The first frame's time, from which `[kinect_glitch] from_s` counts [ns].
+    first_ns: Option<u64>,
+    /// Frames published under the glitch so far.
+    glitched: u64,
 }
 
 impl SkeletonSim {
@@ -140,6 +150,8 @@ impl SkeletonSim {
             wrong: None,
             user_id: 1,
             counters: SimCounters::default(),
+            first_ns: None,
+            glitched: 0,
             setup,
         })
     }
@@ -171,6 +183,7 @@ impl SkeletonSim {
     /// publish it. `out.header` is the publisher's to stamp; the capture instant to stamp
     /// is `now_ns - latency` ([`SkeletonSim::capture_time`]).
     pub fn step(&mut self, now_ns: u64, out: &mut KinectSkeleton) -> SimFrame {
+        self.first_ns.get_or_insert(now_ns);
         let dropout = self.rng.random_bool(self.setup.dropout);
         if dropout && self.rng.random_bool(0.5) {
             self.counters.dropped += 1;
@@ -208,7 +221,34 @@ impl SkeletonSim {
         }
         out.confidence = confidence;
         out.tracked = 1;
+        self.glitch(now_ns, out);
         SimFrame::Publish
+    }
+
+    /// `[kinect_glitch]`: every second tracked frame from `from_s` on, after every draw, so the
+    /// noise is that of the same run without the glitch.
+    fn glitch(&mut self, now_ns: u64, out: &mut KinectSkeleton) {
+        let Some(g) = self.setup.glitch else { return };
+        let since_first = now_ns.saturating_sub(self.first_ns.unwrap_or(now_ns));
+        if (since_first as f64 / 1e9) < g.from_s {
+            return;
+        }
+        self.glitched += 1;
+        if self.glitched % 2 == 1 {
+            return;
+        }
+        match g.pattern {
+            GlitchPattern::Flicker => {
+                out.tracked = 0;
+                out.joints = [[0.0; 3]; SKELETON_JOINTS];
+                out.confidence = [0.0; SKELETON_JOINTS];
+            }
+            GlitchPattern::Teleport => {
+                let jump = self.k_t_b.rotation * (Vector3::x() * g.teleport_m);
+                let hand = &mut out.joints[J::RightHand as usize];
+                *hand = [0, 1, 2].map(|i| hand[i] + jump[i]);
+            }
+        }
     }
 
     /// The capture instant of the frame stepped at `now_ns`: the latency earlier.

@@ -8,7 +8,8 @@
 //! it. The hold is the skeleton's staleness budget less one frame period ([`hold_ns`]), and
 //! counts from the publish time as the budget does, so HA never follows a hand longer than
 //! that budget after the last valid sample arrived; nothing is extrapolated during it, and a
-//! rejected sample never moves the point.
+//! rejected sample never moves the point. A track still being confirmed that jumps starts its
+//! confirmation again, so a hand reported at two far points in turn never starts HA.
 
 use nalgebra::{Point3, Vector3};
 use shared_types::config::SupervisorConfig;
@@ -87,6 +88,11 @@ impl HandTracker {
                 self.last_arrival_ns = Some(skeleton.header.publish_time_ns);
             }
             Err(HandRejection::Jump) => {
+                // A track still proving itself must do so without contradicting itself: a
+                // hand seen at two far points in turn never gets confirmed.
+                if !self.confirmed_at(t) {
+                    self.valid_since_ns = None;
+                }
                 // A real hand that keeps being "elsewhere" for the confirmation time is no
                 // wrong track: start over from where it is now.
                 let since = *self.jumping_since_ns.get_or_insert(t);
@@ -174,9 +180,14 @@ impl HandTracker {
         if !self.held_at(now_ns) {
             return None;
         }
-        let since = self.valid_since_ns?;
+        self.confirmed_at(now_ns).then_some(self.filtered)
+    }
+
+    /// The track has been valid for `hand_confirm_s` as of `now_ns`.
+    fn confirmed_at(&self, now_ns: u64) -> bool {
         let confirm_ns = (self.config.hand_confirm_s * 1e9) as u64;
-        (now_ns >= since + confirm_ns).then_some(self.filtered)
+        self.valid_since_ns
+            .is_some_and(|since| now_ns >= since + confirm_ns)
     }
 }
 
@@ -301,6 +312,19 @@ mod tests {
             let p = p.unwrap_or_else(|| panic!("lost at {t} ms"));
             assert!((p.x - 0.1).abs() < 1e-12, "chased to {p} at {t} ms");
         }
+    }
+
+    #[test]
+    fn a_new_hand_teleporting_between_two_points_is_never_confirmed() {
+        let mut h = tracker();
+        let seen = run(&mut h, 0, 2000, |t| match (t / 33) % 2 {
+            0 => sample(t, [0.1, -0.7, 0.5], 1),
+            _ => sample(t, [0.7, -0.7, 0.5], 1),
+        });
+        assert!(seen.iter().all(|(_, p)| p.is_none()), "{seen:?}");
+        // The same hand without the jumps is confirmed as usual.
+        let steady = run(&mut h, 2033, 2300, |t| sample(t, [0.1, -0.7, 0.5], 1));
+        assert!(steady.last().unwrap().1.is_some(), "{steady:?}");
     }
 
     fn sample(t_ms: u64, hand: [f64; 3], user: u32) -> KinectSkeleton {

@@ -238,6 +238,7 @@ fn builtin_scene(
             kinect_in_base: config.calibration.kinect_in_base,
             camera,
         },
+        kinect_glitch: None,
     };
     let true_calibration =
         v.mount_error == ([0.0; 3], [0.0; 3]) && v.focal_error == 0.0 && v.flank_error == 0.0;

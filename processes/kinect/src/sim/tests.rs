@@ -15,6 +15,7 @@ fn setup() -> KinectSimSetup {
             translation: [0.0, -2.0, 1.2],
             rotation: [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]],
         },
+        glitch: None,
     }
 }
 
@@ -186,4 +187,67 @@ fn wrong_tracks_move_the_hand_change_the_user_and_lower_the_confidence() {
         per_track >= lo / 2.0 && per_track <= hi,
         "{per_track} frames per wrong track"
     );
+}
+
+#[test]
+fn a_glitch_changes_every_second_frame_from_its_start_and_leaves_the_noise_alone() {
+    use shared_types::scenario::{GlitchPattern, KinectGlitchSection};
+    let clean = setup();
+    let with = |pattern, teleport_m| KinectSimSetup {
+        glitch: Some(KinectGlitchSection {
+            pattern,
+            from_s: 0.33,
+            teleport_m,
+        }),
+        ..clean
+    };
+    let collect = |s: KinectSimSetup| {
+        let mut v = Vec::new();
+        run(&mut SkeletonSim::new(s).unwrap(), 40, |_, _, out| {
+            v.push(*out)
+        });
+        v
+    };
+    let reference = collect(clean);
+    let flicker = collect(with(GlitchPattern::Flicker, 0.0));
+    let teleport = collect(with(GlitchPattern::Teleport, 0.3));
+    // 0.33 s at 33 ms a frame: frames 0..=9 are before the glitch.
+    for i in 0..reference.len() {
+        let changed = i >= 10 && (i - 10) % 2 == 1;
+        assert_eq!(flicker[i].tracked == 0, changed, "flicker, frame {i}");
+        let (h, r) = (
+            teleport[i].joints[J::RightHand as usize],
+            reference[i].joints[J::RightHand as usize],
+        );
+        // B_T_K maps base X onto K's x: the jump is 0.3 m along x_K, nothing else.
+        let moved = [h[0] - r[0], h[1] - r[1], h[2] - r[2]];
+        let expected = if changed { [0.3, 0.0, 0.0] } else { [0.0; 3] };
+        for k in 0..3 {
+            assert!(
+                (moved[k] - expected[k]).abs() < 1e-12,
+                "frame {i}: {moved:?}"
+            );
+        }
+        let mut others = teleport[i];
+        others.joints[J::RightHand as usize] = r;
+        assert_eq!(others, reference[i], "only the hand moves, frame {i}");
+        if !changed {
+            assert_eq!(flicker[i], reference[i], "frame {i}");
+        }
+    }
+}
+
+#[test]
+fn a_glitch_out_of_range_is_refused_with_its_key() {
+    use shared_types::scenario::{GlitchPattern, KinectGlitchSection};
+    let bad = KinectSimSetup {
+        glitch: Some(KinectGlitchSection {
+            pattern: GlitchPattern::Teleport,
+            from_s: 0.0,
+            teleport_m: f64::NAN,
+        }),
+        ..setup()
+    };
+    let e = SkeletonSim::new(bad).unwrap_err();
+    assert!(e.to_string().contains("kinect_glitch.teleport_m"), "{e}");
 }

@@ -7,6 +7,7 @@
 //! inputs live), then the others in reverse start order: SIGTERM, then SIGKILL after the stop
 //! timeout, and every one is reaped.
 
+pub mod motion;
 pub mod observe;
 mod policy;
 pub mod summary;

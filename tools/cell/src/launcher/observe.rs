@@ -2,6 +2,7 @@
 //! halts and the controller's loop statistics, read from the streams like any tool would.
 //! It prints a line per event and produces `summary.json`.
 
+use super::motion::MotionLog;
 use cell_runtime::node::CellNode;
 use cell_runtime::ports::{Every, PortOpenError};
 use serde::Serialize;
@@ -105,6 +106,8 @@ pub struct RunLog {
     last_contact: (u32, i32, [f64; 3]),
     /// Holes the truth shows (for "all screws touched").
     pub truth_holes: usize,
+    /// How the arm moved while HA followed the hand.
+    pub motion: MotionLog,
 }
 
 impl Observer {
@@ -167,6 +170,7 @@ impl RunLog {
             hole_states: [0; shared_types::samples::MAX_HOLES],
             last_contact: (contact::NONE, -1, [0.0; 3]),
             truth_holes: 0,
+            motion: MotionLog::default(),
         }
     }
 
@@ -181,6 +185,11 @@ impl RunLog {
 
     /// Takes a supervisor/mode sample.
     pub fn on_mode(&mut self, m: &SupervisorMode, say: &mut dyn FnMut(String)) {
+        if Mode::from_wire(m.mode) == Some(Mode::HandApproach)
+            && TransitionReason::from_wire(m.reason) != Some(TransitionReason::LookOver)
+        {
+            self.motion.on_target(m.hand_point);
+        }
         if m.transition_count == self.transitions_seen && Mode::from_wire(m.mode) == Some(self.mode)
         {
             return;
@@ -244,6 +253,10 @@ impl RunLog {
     /// Takes a world/truth sample.
     pub fn on_truth(&mut self, w: &WorldTruth, say: &mut dyn FnMut(String)) {
         let t = self.t(w.header.source_time_ns);
+        let following = self.mode == Mode::HandApproach && !self.looking;
+        let hand = (w.hand_present == 1).then_some(w.hand);
+        self.motion
+            .on_truth(w.header.source_time_ns, w.tool_tip, hand, following);
         self.truth_holes = w.hole_count as usize;
         for hole in &w.holes[..w.hole_count as usize] {
             let i = hole.id as usize % self.hole_states.len();

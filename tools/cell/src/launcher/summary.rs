@@ -1,5 +1,6 @@
 //! `summary.json` of a `cell run`: what the experiment achieved.
 
+use super::motion::HaMotion;
 use super::observe::{ControllerSummary, ControllerWall, FaultHalt, Observer, RunLog, Transition};
 use anyhow::{Context, Result};
 use cell_runtime::sim_clock::ParticipantInfo;
@@ -109,6 +110,8 @@ pub struct HandCounts {
     pub hand_losses: usize,
     /// The HA episodes' lengths.
     pub ha_episode_s: HandEpisodes,
+    /// How the arm moved while HA followed the hand.
+    pub ha_motion: HaMotion,
 }
 
 impl HandCounts {
@@ -118,6 +121,7 @@ impl HandCounts {
             screws_missed: log.untouched_screws(),
             hand_losses: hand_losses(&log.transitions),
             ha_episode_s: HandEpisodes::of(&log.transitions, end_s),
+            ha_motion: log.motion.motion(),
         }
     }
 }
