@@ -1,21 +1,24 @@
 //! Issue 6: touch calibration. With the coarse shipped config, calibration_error.toml's camera
-//! mount is 5 mm and 2 degrees off. `cell calibrate` teaches E,sa_T_E* (eq. 26) on one screw;
-//! with the config it writes, `cell run` must touch 3 of 3 screws within 2 mm, with no collision.
+//! mount is 5 mm and 2 degrees off. `cell calibrate` teaches E,sa_T_E* (eq. 26) on three
+//! screws; with the config it writes, `cell run` must touch 3 of 3 screws within 2 mm, with no
+//! collision. Issue 20: the shipped approach is what teaching on three_screws (whose true
+//! calibration is the shipped one) gives today, so a change to vision or to SA that moves where
+//! SA ends fails here instead of moving every touch aside.
 
 use cell_integration::{bin, run_scenario, shipped_config, workspace, Isolation, Proc};
+use shared_types::config::CellConfig;
+use std::path::Path;
 use std::time::Duration;
 
-#[test]
-fn the_taught_approach_seats_the_tool_on_every_screw() {
-    let iso = Isolation::new("calib");
-    let calibrated = iso.dir.path().join("calibrated.toml");
-    let scenario = workspace().join("deploy/scenarios/calibration_error.toml");
+/// `cell calibrate --scenario SCENARIO --out OUT` under `iso` with the shipped config; its
+/// output lines.
+fn teach(iso: &Isolation, scenario: &Path, out: &Path) -> Vec<String> {
     let mut args = vec![
         "calibrate".to_string(),
         "--scenario".into(),
         scenario.display().to_string(),
         "--out".into(),
-        calibrated.display().to_string(),
+        out.display().to_string(),
     ];
     args.extend(iso.cell_args(&shipped_config()));
     let mut teach = Proc::start(&bin("cell"), &args);
@@ -26,8 +29,55 @@ fn the_taught_approach_seats_the_tool_on_every_screw() {
         status.success(),
         "cell calibrate exited with {status}\n{log}"
     );
+    teach.seen.clone()
+}
+
+fn approach(path: &Path) -> [f64; 3] {
+    let config: CellConfig = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    config.tightening.approach
+}
+
+/// How far apart two approaches put the tool across the screw (x_E, y_E) [m].
+fn lateral(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+#[test]
+fn the_shipped_approach_is_what_teaching_gives_today() {
+    let iso = Isolation::new("calib_shipped");
+    let fresh = iso.dir.path().join("fresh.toml");
+    let lines = teach(
+        &iso,
+        &workspace().join("deploy/scenarios/three_screws.toml"),
+        &fresh,
+    );
+    let taught = lines
+        .iter()
+        .filter(|l| l.contains("taught on hole"))
+        .count();
+    assert_eq!(
+        taught,
+        3,
+        "one line per screw taught:\n{}",
+        lines.join("\n")
+    );
+    let (shipped, fresh) = (approach(&shipped_config()), approach(&fresh));
+    // A tenth of a millimetre: the scatter of where SA ends from one screw to the next is
+    // about 0.2 mm, and the mean of three is what ships.
+    assert!(
+        lateral(shipped, fresh) < 1e-4 && (shipped[2] - fresh[2]).abs() < 1e-4,
+        "re-teach: the shipped approach {shipped:?} is not today's {fresh:?}"
+    );
+}
+
+#[test]
+fn the_taught_approach_seats_the_tool_on_every_screw() {
+    let iso = Isolation::new("calib");
+    let calibrated = iso.dir.path().join("calibrated.toml");
+    let scenario = workspace().join("deploy/scenarios/calibration_error.toml");
+    teach(&iso, &scenario, &calibrated);
     let text = std::fs::read_to_string(&calibrated).unwrap();
-    assert!(text.contains("approach"), "{text}");
+    assert!(text.contains("the mean over holes"), "{text}");
 
     let run = run_scenario(
         &iso,

@@ -22,7 +22,24 @@ fn three_screws_are_touched_without_collision() {
     );
     let (summary, log) = (&run.summary, &run.log);
     assert_eq!(summary["screws_total"], 3, "{summary}");
-    run.assert_all_touched(3, 2.0);
+    // Issue 20: on the exactly calibrated cell, within half a millimetre (the paper's 5 mm).
+    run.assert_all_touched(3, 0.5);
+    // The offsets as vectors agree with the magnitudes.
+    let vectors = summary["offset_vectors_mm"].as_array().unwrap();
+    for (v, m) in vectors
+        .iter()
+        .zip(summary["final_offsets_mm"].as_array().unwrap())
+    {
+        let (dx, dz) = (v[0].as_f64().unwrap(), v[1].as_f64().unwrap());
+        assert!(
+            (dx.hypot(dz) - m.as_f64().unwrap()).abs() < 0.05,
+            "{v} vs {m}"
+        );
+    }
+    assert!(
+        summary["offset_max_mm"].as_f64().unwrap() <= 0.5,
+        "{summary}"
+    );
     assert_eq!(
         summary["fault_halts"].as_array().unwrap().len(),
         0,

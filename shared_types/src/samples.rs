@@ -611,6 +611,17 @@ pub struct WorldTruth {
 }
 impl_payload!(WorldTruth);
 
+impl WorldTruth {
+    /// The tool tip's offset from `hole`'s centre in the flank plane, along base x and z [m]
+    /// (the flank's normal is base y in every scenario): issue 20's lateral offset.
+    pub fn tip_offset_in_flank(&self, hole: &TruthHole) -> [f64; 2] {
+        [
+            self.tool_tip[0] - hole.position[0],
+            self.tool_tip[2] - hole.position[2],
+        ]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,6 +1,8 @@
 //! `cell calibrate`: measures E,sa_T_E* (eq. 26), the constant relative pose from where SA
 //! ends to the pose that puts the tool on the screw, the way an operator teaches it on a real
-//! cell: run SA onto one screw, then jog the tool onto the screw and record the difference.
+//! cell: run SA onto a screw, then jog the tool onto the screw and record the difference. It
+//! teaches on several screws and keeps the mean, since where SA ends scatters from screw to
+//! screw (README, "Touch calibration").
 //!
 //! In simulation world/truth stands in for the operator's eyes (the screw's true position);
 //! the controller itself never reads truth. On a real cell: run SA, jog the arm in T1 until
@@ -13,7 +15,7 @@ use cell_runtime::cli::CellArgs;
 use nalgebra::{Point3, Vector3};
 use shared_types::config::CellConfig;
 use shared_types::robot::{link_frames, JointVector};
-use shared_types::samples::Mode;
+use shared_types::samples::{Mode, ScrewTable, WorldTruth};
 use shared_types::scenario::Scenario;
 use shared_types::streams;
 use std::path::PathBuf;
@@ -25,7 +27,7 @@ const PRESS_M: f64 = 0.001;
 /// Arguments of `cell calibrate`.
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Example:\n  cell calibrate --scenario deploy/scenarios/calibration_error.toml --out calibrated.toml\n  cell run --scenario deploy/scenarios/calibration_error.toml --config calibrated.toml"
+    after_help = "Example:\n  cell calibrate --scenario deploy/scenarios/calibration_error.toml --out calibrated.toml\n  cell run --scenario deploy/scenarios/calibration_error.toml --config calibrated.toml\n  cell calibrate --screws 1 --out one_screw.toml   # the paper's single teaching"
 )]
 pub struct CalibrateArgs {
     #[command(flatten)]
@@ -36,12 +38,25 @@ pub struct CalibrateArgs {
     /// Where to write the config with the measured `[tightening] approach`.
     #[arg(long)]
     out: PathBuf,
+    /// Screws to teach on; the approach is their mean (at most the scenario's screws).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    screws: u32,
 }
 
-/// Runs SA onto the first screw, teaches the touch, writes the config.
+/// One screw taught: the true hole it was, and the approach that seats the tool on it.
+#[derive(Debug, Clone, Copy)]
+struct Taught {
+    hole: u32,
+    approach: Vector3<f64>,
+}
+
+/// Runs SA onto `--screws` screws with CT held still, teaches the touch on each, and writes
+/// the config with their mean.
 pub fn run(args: CalibrateArgs) -> Result<i32> {
     let (config, ipc) = args.cell.load()?;
     let scenario: Scenario = cell_runtime::config::load(&args.scenario)?;
+    let available = scenario.operator.screw_count();
+    let wanted = (args.screws as usize).min(available);
     // While teaching, CT must not move towards the screw: approach zero holds the SA-end pose.
     let mut teaching = config.clone();
     teaching.tightening.approach = [0.0; 3];
@@ -59,6 +74,8 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
     let mut truth = session.node.latest(&streams::WORLD_TRUTH, None)?;
     let mut screws = session.node.latest(&streams::VISION_SCREWS, None)?;
     let deadline = session.t0_ns() + (scenario.scenario.timeout_s * 1e9) as u64;
+    let mut taught: Vec<Taught> = Vec::new();
+    let mut in_ct = false;
     let end = loop {
         if let Some(reason) = session.step()? {
             break Err(reason);
@@ -67,36 +84,83 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         state.poll(now);
         truth.poll(now);
         screws.poll(now);
-        let in_ct = session
+        let ct = session
             .observer
             .last_status
             .filter(|s| s.mode == Mode::CollaborativeTightening as u32);
-        if let (Some(status), Some(s)) = (in_ct, state.sample()) {
-            break Ok((status.target_hole, s.q));
+        if let (Some(status), Some(s), false) = (ct, state.sample(), in_ct) {
+            let (table, world) = (screws.sample(), truth.sample());
+            let screw = teach_one(&config, &scenario, status.target_hole, &s.q, table, world)?;
+            println!(
+                "taught on hole {}: ({:.5}, {:.5}, {:.5}) m",
+                screw.hole, screw.approach.x, screw.approach.y, screw.approach.z
+            );
+            taught.push(screw);
+        }
+        in_ct = ct.is_some();
+        if taught.len() >= wanted {
+            break Ok(());
         }
         if now > deadline {
-            break Err("SA never ended before the scenario's timeout".to_string());
+            break Err(format!(
+                "{} of {wanted} screws taught before the scenario's timeout",
+                taught.len()
+            ));
         }
         session.wait_poll();
     };
     session.stop("taught");
-    let (hole, q_sa) = match end {
-        Ok(v) => v,
-        Err(reason) => bail!("calibration failed: {reason}"),
-    };
-    let truth = truth
-        .sample()
-        .context("no world/truth: calibrate needs the simulated cell")?;
-    // Vision numbers holes its own way: the taught screw is the true hole nearest to where
-    // vision placed the SA target.
-    let table = screws.sample().context("no vision/screws")?;
+    if let Err(reason) = end {
+        bail!("calibration failed: {reason}");
+    }
+    let n = taught.len() as f64;
+    let approach = taught.iter().map(|t| t.approach).sum::<Vector3<f64>>() / n;
+    // The largest lateral (x_E, y_E) distance of one screw's approach from the mean: how much
+    // a single teaching would have been off.
+    let spread = taught
+        .iter()
+        .map(|t| (t.approach - approach).xy().norm())
+        .fold(0.0, f64::max);
+    let holes: Vec<String> = taught.iter().map(|t| t.hole.to_string()).collect();
+    let mut calibrated = config;
+    calibrated.tightening.approach = approach.into();
+    let text = format!(
+        "# Written by `cell calibrate --scenario {}`: [tightening] approach = E,sa_T_E* (eq. 26),\n# the mean over holes {} (lateral spread {:.2} mm).\n{}",
+        args.scenario.display(),
+        holes.join(", "),
+        spread * 1e3,
+        toml::to_string(&calibrated)?
+    );
+    std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "E,sa_T_E* = ({:.5}, {:.5}, {:.5}) m, the mean over holes {} (lateral spread {:.2} mm); written to {}",
+        approach.x,
+        approach.y,
+        approach.z,
+        holes.join(", "),
+        spread * 1e3,
+        args.out.display()
+    );
+    Ok(0)
+}
+
+/// Teaches on the screw SA ended on: vision numbers holes its own way, so the taught screw is
+/// the true hole nearest to where vision placed the SA target `target_hole`.
+fn teach_one(
+    config: &CellConfig,
+    scenario: &Scenario,
+    target_hole: i32,
+    q_sa: &[f64; 7],
+    table: Option<&ScrewTable>,
+    truth: Option<&WorldTruth>,
+) -> Result<Taught> {
+    let truth = truth.context("no world/truth: calibrate needs the simulated cell")?;
+    let table = table.context("no vision/screws")?;
     let seen = table.holes[..table.hole_count as usize]
         .iter()
-        .find(|h| h.id as i32 == hole);
-    let seen = Vector3::from(
-        seen.context("the SA target is not in the hole table")?
-            .base_position,
-    );
+        .find(|h| h.id as i32 == target_hole)
+        .context("the SA target is not in the hole table")?;
+    let seen = Vector3::from(seen.base_position);
     let nearest = truth.holes[..truth.hole_count as usize]
         .iter()
         .min_by(|a, b| {
@@ -106,25 +170,10 @@ pub fn run(args: CalibrateArgs) -> Result<i32> {
         })
         .context("world/truth has no holes")?;
     let hole_position = Vector3::from(nearest.position);
-    let approach = taught_approach(&config, &scenario, &q_sa, &hole_position);
-    let mut calibrated = config;
-    calibrated.tightening.approach = approach.into();
-    let text = format!(
-        "# Written by `cell calibrate --scenario {}`: [tightening] approach = E,sa_T_E* (eq. 26),\n# taught on hole {}.\n{}",
-        args.scenario.display(),
-        nearest.id,
-        toml::to_string(&calibrated)?
-    );
-    std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
-    println!(
-        "E,sa_T_E* = ({:.4}, {:.4}, {:.4}) m, taught on hole {}; written to {}",
-        approach.x,
-        approach.y,
-        approach.z,
-        nearest.id,
-        args.out.display()
-    );
-    Ok(0)
+    Ok(Taught {
+        hole: nearest.id,
+        approach: taught_approach(config, scenario, q_sa, &hole_position),
+    })
 }
 
 /// The flange translation, in the SA-end flange frame, that seats the tool tip `PRESS_M` past

@@ -136,7 +136,10 @@ pub struct EvalRecordingArgs {
 /// Re-runs screw vision on a recording and scores it; exit code 1 on a missed or false
 /// insertion.
 pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
-    use crate::launcher::{observe::RunLog, summary::HandCounts};
+    use crate::launcher::{
+        observe::RunLog,
+        summary::{HandCounts, TouchOffsets},
+    };
     use cell_recorder::read::{decode, for_each_raw, require_streams};
     use cell_vision_eval::recording::RecordingScore;
     use shared_types::samples::{
@@ -195,9 +198,10 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     })?;
     require_streams(&args.mcap, &summary, &names)?;
     let e = score.finish();
-    let hand = log.map(|run| {
+    // Issue 19's hand counts and issue 20's touch offsets, as `summary.json` has them.
+    let run_figures = log.map(|run| {
         let end_s = last_ns.saturating_sub(run.t0_ns()) as f64 / 1e9;
-        HandCounts::of(&run, end_s)
+        (HandCounts::of(&run, end_s), TouchOffsets::of(&run.touches))
     });
     if let Some(png) = &args.plot {
         crate::recording_plot::timeline(png, &e)?;
@@ -205,19 +209,16 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     }
     if args.json {
         let mut line = serde_json::to_value(&e)?;
-        if let (Some(h), Some(map)) = (hand, line.as_object_mut()) {
-            map.extend(
-                serde_json::to_value(h)?
-                    .as_object()
-                    .cloned()
-                    .unwrap_or_default(),
-            );
+        if let (Some((hand, offsets)), Some(map)) = (&run_figures, line.as_object_mut()) {
+            for part in [serde_json::to_value(hand)?, serde_json::to_value(offsets)?] {
+                map.extend(part.as_object().cloned().unwrap_or_default());
+            }
         }
         println!("{line}");
     } else {
         println!("{e:#?}");
-        if let Some(h) = hand {
-            println!("{h:#?}");
+        if let Some((hand, offsets)) = &run_figures {
+            println!("{hand:#?}\n{offsets:#?}");
         }
     }
     Ok(if e.missed.is_empty() && e.false_insertions.is_empty() {

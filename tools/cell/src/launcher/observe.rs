@@ -34,6 +34,8 @@ pub struct Touch {
     pub hole: u32,
     /// Tool/screw axis offset at the touch [mm].
     pub offset_mm: f64,
+    /// Tool tip minus hole centre in the flank plane, base x and z, at the touch [mm].
+    pub offset_xz_mm: [f64; 2],
 }
 
 /// A latched fault halt of the controller.
@@ -275,6 +277,7 @@ impl RunLog {
                     t,
                     hole: hole.id,
                     offset_mm,
+                    offset_xz_mm: w.tip_offset_in_flank(hole).map(|m| m * 1e3),
                 });
             } else if hole.state == HoleState::Inserted as u32 && self.hole_states[i] != hole.state
             {

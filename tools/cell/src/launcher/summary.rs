@@ -1,7 +1,9 @@
 //! `summary.json` of a `cell run`: what the experiment achieved.
 
 use super::motion::HaMotion;
-use super::observe::{ControllerSummary, ControllerWall, FaultHalt, Observer, RunLog, Transition};
+use super::observe::{
+    ControllerSummary, ControllerWall, FaultHalt, Observer, RunLog, Touch, Transition,
+};
 use anyhow::{Context, Result};
 use cell_runtime::sim_clock::ParticipantInfo;
 use serde::Serialize;
@@ -126,6 +128,34 @@ impl HandCounts {
     }
 }
 
+/// Where the tool met the screws (issue 20), the same for `summary.json` and
+/// `cell eval recording`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TouchOffsets {
+    /// Each touch's tool tip minus hole centre in the flank plane, base x and z, in touch
+    /// order [mm].
+    pub offset_vectors_mm: Vec<[f64; 2]>,
+    /// Their mean [mm] (NaN without a touch).
+    pub offset_mean_mm: [f64; 2],
+    /// The largest magnitude [mm] (0 without a touch).
+    pub offset_max_mm: f64,
+}
+
+impl TouchOffsets {
+    /// The offsets of `touches`.
+    pub fn of(touches: &[Touch]) -> TouchOffsets {
+        let vectors: Vec<[f64; 2]> = touches.iter().map(|t| t.offset_xz_mm).collect();
+        let n = vectors.len() as f64;
+        let mean = [0, 1].map(|i| vectors.iter().map(|v| v[i]).sum::<f64>() / n);
+        let max = vectors.iter().map(|v| v[0].hypot(v[1])).fold(0.0, f64::max);
+        TouchOffsets {
+            offset_vectors_mm: vectors,
+            offset_mean_mm: mean,
+            offset_max_mm: max,
+        }
+    }
+}
+
 /// The run's outcome.
 #[derive(Debug, Serialize)]
 pub struct Summary {
@@ -148,6 +178,9 @@ pub struct Summary {
     pub touched_at_s: Vec<f64>,
     /// Axis offsets at each touch [mm].
     pub final_offsets_mm: Vec<f64>,
+    /// The same offsets as vectors in the flank plane.
+    #[serde(flatten)]
+    pub offsets: TouchOffsets,
     /// Every offset at or under [`OFFSET_GOAL_MM`].
     pub offsets_within_2mm: bool,
     /// Run time [s].
@@ -191,6 +224,7 @@ impl Summary {
             touched_holes: observer.touches.iter().map(|t| t.hole).collect(),
             touched_at_s: observer.touches.iter().map(|t| t.t).collect(),
             final_offsets_mm: observer.touches.iter().map(|t| t.offset_mm).collect(),
+            offsets: TouchOffsets::of(&observer.touches),
             offsets_within_2mm: observer
                 .touches
                 .iter()
@@ -255,6 +289,34 @@ mod tests {
         let e = HandEpisodes::of(&transitions, 19.0);
         // 0.5, 2, 1 and 1 s, and 3 s still open at the end; the look-overs are not episodes.
         assert_eq!((e.episodes, e.p50_s, e.min_s), (5, 1.0, 0.5));
+        let none = HandEpisodes::of(&[], 5.0);
+        assert_eq!(none.episodes, 0);
+        assert!(none.p50_s.is_nan() && none.min_s.is_nan());
+    }
+
+    #[test]
+    fn touch_offsets_have_a_mean_vector_and_a_largest_magnitude() {
+        let touch = |dx: f64, dz: f64| Touch {
+            t: 0.0,
+            hole: 0,
+            offset_mm: dx.hypot(dz),
+            offset_xz_mm: [dx, dz],
+        };
+        let o = TouchOffsets::of(&[touch(-0.9, 0.0), touch(0.3, 0.4), touch(0.0, -0.1)]);
+        assert_eq!(
+            o.offset_vectors_mm,
+            vec![[-0.9, 0.0], [0.3, 0.4], [0.0, -0.1]]
+        );
+        assert!(
+            (o.offset_mean_mm[0] + 0.2).abs() < 1e-12 && (o.offset_mean_mm[1] - 0.1).abs() < 1e-12
+        );
+        assert!((o.offset_max_mm - 0.9).abs() < 1e-12);
+        let none = TouchOffsets::of(&[]);
+        assert!(none.offset_mean_mm[0].is_nan() && none.offset_max_mm == 0.0);
+    }
+
+    #[test]
+    fn no_episodes_have_no_lengths() {
         let none = HandEpisodes::of(&[], 5.0);
         assert_eq!(none.episodes, 0);
         assert!(none.p50_s.is_nan() && none.min_s.is_nan());
