@@ -622,6 +622,82 @@ impl WorldTruth {
     }
 }
 
+/// What happened to a hole between two world/truth samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HoleEvent {
+    /// A screw went in.
+    Inserted {
+        /// Hole id.
+        hole: u32,
+    },
+    /// The tool touched the screw: its first contact.
+    Touched {
+        /// Hole id.
+        hole: u32,
+        /// Tool/screw axis distance at the contact [m] (NaN if the contact was another's).
+        axis_offset_m: f64,
+        /// [`WorldTruth::tip_offset_in_flank`] at the contact [m].
+        offset_xz_m: [f64; 2],
+    },
+}
+
+/// Follows the holes' states over world/truth samples, for every reader that counts touches
+/// (the launcher's summary, `cell eval recording`, `cell plot`).
+#[derive(Debug, Clone)]
+pub struct HoleWatch {
+    states: [u32; MAX_HOLES],
+    shown: usize,
+}
+
+impl Default for HoleWatch {
+    fn default() -> Self {
+        HoleWatch {
+            states: [HoleState::Empty as u32; MAX_HOLES],
+            shown: 0,
+        }
+    }
+}
+
+impl HoleWatch {
+    /// Takes a sample; calls `on` for each hole whose screw went in or was touched since the
+    /// last one.
+    pub fn update(&mut self, w: &WorldTruth, mut on: impl FnMut(HoleEvent)) {
+        self.shown = (w.hole_count as usize).min(MAX_HOLES);
+        for hole in &w.holes[..self.shown] {
+            let i = hole.id as usize % MAX_HOLES;
+            let (tightened, inserted) = (HoleState::Tightened as u32, HoleState::Inserted as u32);
+            if hole.state == tightened && self.states[i] != tightened {
+                on(HoleEvent::Touched {
+                    hole: hole.id,
+                    axis_offset_m: if w.contact_hole == hole.id as i32 {
+                        w.contact_axis_offset
+                    } else {
+                        f64::NAN
+                    },
+                    offset_xz_m: w.tip_offset_in_flank(hole),
+                });
+            } else if hole.state == inserted && self.states[i] != inserted {
+                on(HoleEvent::Inserted { hole: hole.id });
+            }
+            self.states[i] = hole.state;
+        }
+    }
+
+    /// Screws in their holes and never touched, as the newest sample shows.
+    pub fn untouched(&self) -> usize {
+        let inserted = HoleState::Inserted as u32;
+        self.states[..self.shown]
+            .iter()
+            .filter(|&&s| s == inserted)
+            .count()
+    }
+
+    /// Holes the newest sample shows.
+    pub fn shown(&self) -> usize {
+        self.shown
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,10 +1,12 @@
 //! `cell plot`: the paper's Fig. 3 from a recording's controller/status raw channel: the six
 //! components of e = s - s* on top, the seven joint velocities below, over time, with bands
-//! for HA, SA and CT and the screw number (target hole + 1) on each SA/CT band.
+//! for HA, SA and CT and the screw number (target hole + 1) on each SA/CT band. A recording of
+//! the simulated cell also gets a scatter of where the tool met each screw (world/truth's tool
+//! tip minus the hole centre in the flank plane, issue 20).
 
 use crate::read::{decode, for_each_raw, require_streams, RecordingReadError};
 use plotters::prelude::*;
-use shared_types::samples::{ControllerStatus, Mode, JOINTS};
+use shared_types::samples::{ControllerStatus, HoleEvent, HoleWatch, Mode, WorldTruth, JOINTS};
 use shared_types::streams;
 use std::path::{Path, PathBuf};
 
@@ -76,6 +78,9 @@ pub struct Figure3 {
     pub q_dot: Vec<[f64; JOINTS]>,
     /// HA, SA and CT bands (Halt leaves a gap).
     pub bands: Vec<Band>,
+    /// Each touch's hole and tool tip minus hole centre, base x and z [mm] (world/truth;
+    /// empty for a real cell's recording).
+    pub offsets_mm: Vec<(u32, [f64; 2])>,
 }
 
 impl Figure3 {
@@ -142,19 +147,46 @@ pub fn plot_figure3_sized(
         return Err(PlotError::Size { width, height });
     }
     let name = streams::CONTROLLER_STATUS.spec.name;
+    let truth = streams::WORLD_TRUTH.spec.name;
     let mut statuses = Vec::new();
-    let summary = for_each_raw::<PlotError>(mcap_path, &|t| t == name, |raw| {
-        statuses.push((raw.log_time, decode::<ControllerStatus>(&raw)));
+    let mut truths = Vec::new();
+    let summary = for_each_raw::<PlotError>(mcap_path, &|t| t == name || t == truth, |raw| {
+        match raw.spec.name == name {
+            true => statuses.push((raw.log_time, decode::<ControllerStatus>(&raw))),
+            false => truths.push((raw.log_time, decode::<WorldTruth>(&raw))),
+        }
         Ok(())
     })?;
     require_streams(mcap_path, &summary, &[name])?;
     statuses.sort_by_key(|(t, _)| *t);
-    let fig = Figure3::from_statuses(statuses);
+    truths.sort_by_key(|(t, _)| *t);
+    let mut fig = Figure3::from_statuses(statuses);
+    fig.offsets_mm = touch_offsets_mm(truths.iter().map(|(_, w)| w));
     draw(&fig, png_path, width, height).map_err(|reason| PlotError::Draw {
         path: png_path.into(),
         reason,
     })?;
     Ok(fig)
+}
+
+/// Where the tool met each screw, from world/truth samples in time order: hole and tool tip
+/// minus hole centre in the flank plane [mm].
+pub fn touch_offsets_mm<'a>(
+    truths: impl IntoIterator<Item = &'a WorldTruth>,
+) -> Vec<(u32, [f64; 2])> {
+    let mut watch = HoleWatch::default();
+    let mut offsets = Vec::new();
+    for w in truths {
+        watch.update(w, |event| {
+            if let HoleEvent::Touched {
+                hole, offset_xz_m, ..
+            } = event
+            {
+                offsets.push((hole, offset_xz_m.map(|m| m * 1e3)));
+            }
+        });
+    }
+    offsets
 }
 
 /// Registers DejaVu Sans as plotters' "sans-serif", once per process; every PNG of the
@@ -190,7 +222,16 @@ fn draw(fig: &Figure3, path: &Path, width: u32, height: u32) -> Result<(), Strin
     register_font();
     let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let (top, bottom) = root.split_vertically(height / 2);
+    // The offsets, if any, in a square strip on the right.
+    let curves = if fig.offsets_mm.is_empty() {
+        root.clone()
+    } else {
+        let (left, right) = root.split_horizontally(width - (height / 2).min(width / 3));
+        let (scatter, _) = right.split_vertically(height / 2);
+        offsets_panel(&scatter, &fig.offsets_mm)?;
+        left
+    };
+    let (top, bottom) = curves.split_vertically(height / 2);
     let t_end = fig.t.last().copied().unwrap_or(1.0).max(1e-3);
     const E_NAMES: [&str; 6] = ["e1", "e2", "e3", "e4", "e5", "e6"];
     const Q_NAMES: [&str; 7] = [
@@ -291,6 +332,61 @@ fn panel<DB: DrawingBackend>(
         .map_err(err)
 }
 
+/// The circle drawn around the holes [mm]: issue 20's accuracy goal.
+const OFFSET_CIRCLE_MM: f64 = 0.5;
+
+fn offsets_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    offsets: &[(u32, [f64; 2])],
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let reach = offsets
+        .iter()
+        .flat_map(|(_, v)| v.map(f64::abs))
+        .fold(OFFSET_CIRCLE_MM * 2.0, f64::max)
+        * 1.15;
+    let mut chart = ChartBuilder::on(area)
+        .caption("tool tip - hole at each touch", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(50)
+        .build_cartesian_2d(-reach..reach, -reach..reach)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("base x [mm]")
+        .y_desc("base z [mm]")
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(err)?;
+    let circle = (0..=72).map(|i| {
+        let a = i as f64 * std::f64::consts::TAU / 72.0;
+        (OFFSET_CIRCLE_MM * a.cos(), OFFSET_CIRCLE_MM * a.sin())
+    });
+    chart
+        .draw_series(LineSeries::new(circle, BLACK.mix(0.5)))
+        .map_err(err)?
+        .label(format!("{OFFSET_CIRCLE_MM} mm"))
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5)));
+    for (hole, [dx, dz]) in offsets {
+        let dot = Circle::new((*dx, *dz), 5, RED.filled());
+        let label = Text::new(
+            format!("{hole}"),
+            (*dx + reach * 0.03, *dz + reach * 0.03),
+            ("sans-serif", 14).into_font().color(&BLACK),
+        );
+        chart.draw_series([dot]).map_err(err)?;
+        chart.draw_series([label]).map_err(err)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(err)
+}
+
 /// `cell plot`.
 pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
     let fig = plot_figure3_sized(&args.mcap, &args.out, args.width, args.height)?;
@@ -298,7 +394,8 @@ pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
     println!(
         "{}",
         serde_json::json!({"event": "plot_written", "file": args.out.display().to_string(),
-            "statuses": fig.t.len(), "seconds": fig.t.last().copied().unwrap_or(0.0), "bands": bands})
+            "statuses": fig.t.len(), "seconds": fig.t.last().copied().unwrap_or(0.0), "bands": bands,
+            "offsets_mm": fig.offsets_mm})
     );
     Ok(0)
 }
@@ -307,6 +404,32 @@ pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
 mod tests {
     use super::*;
     use bytemuck::Zeroable;
+
+    #[test]
+    fn a_touch_is_a_hole_turning_tightened_and_its_offset_is_tip_minus_hole() {
+        use shared_types::samples::HoleState;
+        let mut w = WorldTruth::zeroed();
+        w.hole_count = 2;
+        w.holes[0].position = [0.40, -0.60, 0.70];
+        w.holes[1].id = 1;
+        w.holes[1].position = [0.44, -0.60, 0.70];
+        w.tool_tip = [0.4003, -0.58, 0.6996];
+        let mut seq = vec![w];
+        w.holes[1].state = HoleState::Inserted as u32;
+        seq.push(w);
+        w.holes[1].state = HoleState::Tightened as u32;
+        w.tool_tip = [0.4401, -0.58, 0.7002];
+        seq.push(w);
+        seq.push(w); // still tightened: no second touch
+        let offsets = touch_offsets_mm(&seq);
+        assert_eq!(offsets.len(), 1, "{offsets:?}");
+        let (hole, [dx, dz]) = offsets[0];
+        assert_eq!(hole, 1);
+        assert!(
+            (dx - 0.1).abs() < 1e-9 && (dz - 0.2).abs() < 1e-9,
+            "{dx} {dz}"
+        );
+    }
 
     fn status(mode: Mode, hole: i32) -> ControllerStatus {
         let mut s = ControllerStatus::zeroed();

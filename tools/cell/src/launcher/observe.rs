@@ -7,8 +7,8 @@ use cell_runtime::node::CellNode;
 use cell_runtime::ports::{Every, PortOpenError};
 use serde::Serialize;
 use shared_types::samples::{
-    contact, ControllerStatus, HaltReason, HoleState, Mode, SupervisorMode, TransitionReason,
-    WorldTruth, LATENCY_BUCKETS,
+    contact, ControllerStatus, HaltReason, HoleEvent, HoleWatch, Mode, SupervisorMode,
+    TransitionReason, WorldTruth, LATENCY_BUCKETS,
 };
 use shared_types::streams;
 
@@ -104,10 +104,8 @@ pub struct RunLog {
     pub last_status: Option<ControllerStatus>,
     first_status: Option<(u64, u64)>,
     compute_ns: Vec<u64>,
-    hole_states: [u32; shared_types::samples::MAX_HOLES],
+    holes: HoleWatch,
     last_contact: (u32, i32, [f64; 3]),
-    /// Holes the truth shows (for "all screws touched").
-    pub truth_holes: usize,
     /// How the arm moved while HA followed the hand.
     pub motion: MotionLog,
 }
@@ -146,12 +144,7 @@ impl Observer {
 impl RunLog {
     /// Screws in their holes and never touched, as the truth shows now.
     pub fn untouched_screws(&self) -> usize {
-        let inserted = shared_types::samples::HoleState::Inserted as u32;
-        let shown = self.truth_holes.min(self.hole_states.len());
-        self.hole_states[..shown]
-            .iter()
-            .filter(|&&s| s == inserted)
-            .count()
+        self.holes.untouched()
     }
 
     /// An empty log of a run that started at `t0_ns`.
@@ -169,9 +162,8 @@ impl RunLog {
             last_status: None,
             first_status: None,
             compute_ns: Vec::new(),
-            hole_states: [0; shared_types::samples::MAX_HOLES],
+            holes: HoleWatch::default(),
             last_contact: (contact::NONE, -1, [0.0; 3]),
-            truth_holes: 0,
             motion: MotionLog::default(),
         }
     }
@@ -259,32 +251,26 @@ impl RunLog {
         let hand = (w.hand_present == 1).then_some(w.hand);
         self.motion
             .on_truth(w.header.source_time_ns, w.tool_tip, hand, following);
-        self.truth_holes = w.hole_count as usize;
-        for hole in &w.holes[..w.hole_count as usize] {
-            let i = hole.id as usize % self.hole_states.len();
-            let tightened = HoleState::Tightened as u32;
-            if hole.state == tightened && self.hole_states[i] != tightened {
-                let offset_mm = if w.contact_hole == hole.id as i32 {
-                    w.contact_axis_offset * 1e3
-                } else {
-                    f64::NAN
-                };
+        let (touches, holes) = (&mut self.touches, &mut self.holes);
+        holes.update(w, |event| match event {
+            HoleEvent::Touched {
+                hole,
+                axis_offset_m,
+                offset_xz_m,
+            } => {
+                let offset_mm = axis_offset_m * 1e3;
                 say(format!(
-                    "t={t:7.2}s screw {} touched, axis offset {offset_mm:.2} mm",
-                    hole.id
+                    "t={t:7.2}s screw {hole} touched, axis offset {offset_mm:.2} mm"
                 ));
-                self.touches.push(Touch {
+                touches.push(Touch {
                     t,
-                    hole: hole.id,
+                    hole,
                     offset_mm,
-                    offset_xz_mm: w.tip_offset_in_flank(hole).map(|m| m * 1e3),
+                    offset_xz_mm: offset_xz_m.map(|m| m * 1e3),
                 });
-            } else if hole.state == HoleState::Inserted as u32 && self.hole_states[i] != hole.state
-            {
-                say(format!("t={t:7.2}s screw {} inserted", hole.id));
             }
-            self.hole_states[i] = hole.state;
-        }
+            HoleEvent::Inserted { hole } => say(format!("t={t:7.2}s screw {hole} inserted")),
+        });
         let now_contact = (w.contact, w.contact_hole, w.contact_position);
         if w.contact == contact::COLLISION && now_contact != self.last_contact {
             self.collisions += 1;
