@@ -17,6 +17,7 @@
 //! ```
 
 mod dh;
+mod ik;
 mod jacobian;
 mod limits;
 #[cfg(test)]
@@ -25,6 +26,7 @@ mod tests;
 use nalgebra::{IsometryMatrix3, SMatrix, SVector, Translation3, Vector3};
 
 pub use dh::{link_frames, LinkFrames, DH_ALPHA, DH_D};
+pub use ik::{IkError, IK_TOLERANCE};
 pub use jacobian::jacobian_at;
 pub use limits::{JointLimits, JointLimitsError};
 
@@ -80,6 +82,16 @@ impl Default for Lwr4 {
 }
 
 impl Lwr4 {
+    /// The LWR IV with the cell's calibrated tool and camera mounts (`[calibration]`
+    /// `tool_in_flange` and `camera_in_flange`), the model every process uses.
+    pub fn from_config(config: &crate::config::CellConfig) -> Self {
+        Self {
+            limits: JointLimits::lwr4(),
+            e_t_tool: config.calibration.tool_in_flange.to_pose(),
+            e_t_c: config.calibration.camera_in_flange.to_pose(),
+        }
+    }
+
     /// Every link frame `B_T_1 .. B_T_7` at `q` [rad].
     pub fn link_frames(&self, q: &JointVector) -> LinkFrames {
         link_frames(q)

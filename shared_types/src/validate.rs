@@ -318,8 +318,9 @@ impl Validate for WorldTruth {
         check_position("tool_tip", &self.tool_tip)?;
         check_position("contact_position", &self.contact_position)?;
         let norm = self.tool_axis.iter().map(|v| v * v).sum::<f64>().sqrt();
-        check_range("tool_axis", &self.tool_axis, -1.0, 1.0)?;
+        // A unit vector out of a rotation may have a component a rounding past 1.
         let tol = UNIT_NORM_TOLERANCE;
+        check_range("tool_axis", &self.tool_axis, -1.0 - tol, 1.0 + tol)?;
         check_range("tool_axis.norm", &[norm], 1.0 - tol, 1.0 + tol)?;
         check_range(
             "contact_axis_offset",
@@ -382,6 +383,9 @@ mod tests {
         assert_eq!(ControllerStatus::zeroed().validate(), Ok(()));
         let mut truth = WorldTruth::zeroed();
         truth.tool_axis = [0.0, 1.0, 0.0];
+        assert_eq!(truth.validate(), Ok(()));
+        // The tool exactly facing the flank: -Y_B, one rounding long.
+        truth.tool_axis = [0.0, -1.000_000_000_000_000_2, 0.0];
         assert_eq!(truth.validate(), Ok(()));
     }
 

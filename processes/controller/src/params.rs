@@ -72,11 +72,7 @@ impl ControllerParams {
         use nalgebra::Vector3;
         let c = &config.controller;
         let defaults = ControllerParams::default();
-        let robot = Lwr4 {
-            e_t_tool: config.calibration.tool_in_flange.to_pose(),
-            e_t_c: config.calibration.camera_in_flange.to_pose(),
-            ..defaults.robot
-        };
+        let robot = Lwr4::from_config(config);
         let s = &config.supervisor;
         let t = &config.tightening;
         let b_r_e_star = facing_the_flank(config.flank.distance_m);

@@ -33,13 +33,8 @@ pub struct CameraModel {
 impl CameraModel {
     /// The model the cell config describes (coarse calibration).
     pub fn from_config(config: &CellConfig) -> CameraModel {
-        let robot = Lwr4 {
-            e_t_c: config.calibration.camera_in_flange.to_pose(),
-            e_t_tool: config.calibration.tool_in_flange.to_pose(),
-            ..Lwr4::default()
-        };
         CameraModel {
-            robot,
+            robot: Lwr4::from_config(config),
             intrinsics: config.camera,
             flank_y: config.flank.distance_m,
             tool_diameter_m: config.vision.tool_diameter_m,

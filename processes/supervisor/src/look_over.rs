@@ -106,10 +106,7 @@ impl LookOver {
         let room_px = p.x.min(w - p.x).min(p.y).min(h - p.y).max(0.0);
         let s = config.supervisor;
         LookOver {
-            robot: Lwr4 {
-                e_t_c: config.calibration.camera_in_flange.to_pose(),
-                ..Lwr4::default()
-            },
+            robot: Lwr4::from_config(config),
             camera,
             radius_m: c_x_h.z * room_px / camera.fx.max(camera.fy) / 2.0,
             ha_pixel,

@@ -1,9 +1,11 @@
-//! Shared helpers: the shipped files, and a numeric IK built from the controller's own laws.
+//! Shared helpers: the shipped files, and the robot model's IK for flange poses.
 #![allow(dead_code)]
 
-use nalgebra::{Matrix3, Matrix6, Rotation3, Translation3, Vector3, Vector6};
+use nalgebra::{Matrix3, Rotation3, Translation3, Vector3};
 use shared_types::config::CellConfig;
-use shared_types::robot::{jacobian_at, link_frames, JointLimits, JointVector, Pose};
+use shared_types::robot::{
+    jacobian_at, link_frames, JointLimits, JointVector, Lwr4, Pose, ReferencePoint,
+};
 use shared_types::scenario::Scenario;
 use std::path::{Path, PathBuf};
 
@@ -50,40 +52,13 @@ pub fn flange_for_tip(tip: &Vector3<f64>, e_t_tool: &Pose) -> Pose {
     tool * e_t_tool.inverse()
 }
 
-/// Numeric IK by damped least squares on the geometric flange Jacobian (rows (v, w) in base
-/// axes), with the joint-limit gradient of eq. 28 in the null space, from `q0` until the flange
-/// reaches `target`. Returns q and the final error norm (m and rad mixed).
+/// The flange at `target`, from `q0`, through the robot model's IK: q and the error left
+/// (m and rad summed; 0 when solved).
 pub fn ik(target: &Pose, q0: &JointVector) -> (JointVector, f64) {
-    let limits = JointLimits::lwr4();
-    let mut q = *q0;
-    let mut err = f64::INFINITY;
-    for _ in 0..5000 {
-        let frames = link_frames(&q);
-        let flange = frames.flange();
-        let dp = target.translation.vector - flange.translation.vector;
-        // Orientation error 1/2 sum_i r_i x r*_i (columns of the current and desired rotations).
-        let (r, rd) = (flange.rotation.matrix(), target.rotation.matrix());
-        let dr = (0..3).fold(Vector3::zeros(), |acc, i| {
-            acc + r.column(i).cross(&rd.column(i)) * 0.5
-        });
-        let e = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
-        err = e.norm();
-        if err < 1e-11 {
-            break;
-        }
-        let j = jacobian_at(&frames, &Vector3::zeros());
-        let jjt = j * j.transpose() + Matrix6::identity() * 1e-12;
-        let inv = j.transpose() * jjt.try_inverse().unwrap();
-        let grad = JointVector::from_fn(|i, _| {
-            (q[i] - (limits.q_min[i] + limits.q_max[i]) / 2.0)
-                / (limits.q_max[i] - limits.q_min[i]).powi(2)
-        });
-        let null = grad - inv * (j * grad);
-        let dq = inv * (e * 0.2) - null * 0.1;
-        // Small steps keep the linearisation valid far from the target.
-        q += dq * (0.05 / dq.norm()).min(1.0);
+    match Lwr4::default().inverse_kinematics(target, ReferencePoint::Flange, q0) {
+        Ok(q) => (q, 0.0),
+        Err(e) => (*q0, e.position_m + e.rotation_rad),
     }
-    (q, err)
 }
 
 /// Smallest singular value of the flange Jacobian.
