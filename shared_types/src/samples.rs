@@ -691,11 +691,6 @@ impl HoleWatch {
             .filter(|&&s| s == inserted)
             .count()
     }
-
-    /// Holes the newest sample shows.
-    pub fn shown(&self) -> usize {
-        self.shown
-    }
 }
 
 #[cfg(test)]

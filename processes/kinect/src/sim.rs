@@ -195,9 +195,7 @@ impl SkeletonSim {
         let truth = self.delayed_truth(now_ns).filter(|t| t.present && !dropout);
         let Some(truth) = truth else {
             self.counters.untracked += 1;
-            out.tracked = 0;
-            out.joints = [[0.0; 3]; SKELETON_JOINTS];
-            out.confidence = [0.0; SKELETON_JOINTS];
+            untracked(out);
             return SimFrame::Publish;
         };
         let mut body = body_around_hand(&Point3::from(truth.hand));
@@ -238,11 +236,7 @@ impl SkeletonSim {
             return;
         }
         match g.pattern {
-            GlitchPattern::Flicker => {
-                out.tracked = 0;
-                out.joints = [[0.0; 3]; SKELETON_JOINTS];
-                out.confidence = [0.0; SKELETON_JOINTS];
-            }
+            GlitchPattern::Flicker => untracked(out),
             GlitchPattern::Teleport => {
                 let jump = self.k_t_b.rotation * (Vector3::x() * g.teleport_m);
                 let hand = &mut out.joints[J::RightHand as usize];
@@ -282,6 +276,13 @@ impl SkeletonSim {
             self.counters.wrong_tracks += 1;
         }
     }
+}
+
+/// A frame with no user tracked: no joints, no confidence.
+fn untracked(out: &mut KinectSkeleton) {
+    out.tracked = 0;
+    out.joints = [[0.0; 3]; SKELETON_JOINTS];
+    out.confidence = [0.0; SKELETON_JOINTS];
 }
 
 #[cfg(test)]
