@@ -23,7 +23,7 @@ mod limits;
 #[cfg(test)]
 mod tests;
 
-use nalgebra::{IsometryMatrix3, SMatrix, SVector, Translation3, Vector3};
+use nalgebra::{IsometryMatrix3, Matrix3, Rotation3, SMatrix, SVector, Translation3, Vector3};
 
 pub use dh::{link_frames, LinkFrames, DH_ALPHA, DH_D};
 pub use ik::{IkError, IK_TOLERANCE};
@@ -43,6 +43,12 @@ pub type Jacobian = SMatrix<f64, 6, JOINTS>;
 
 /// A rigid transform `a_T_b` stored with a rotation matrix (the Jacobian needs the axes).
 pub type Pose = IsometryMatrix3<f64>;
+
+/// `B_R_E*` of eq. 3: the tool perpendicular to the flank, the flange's z axis along base -Y
+/// (towards a flank at negative y) and its x axis up along base Z, as in the paper's Fig. 1.
+pub fn flank_facing_rotation() -> Rotation3<f64> {
+    Rotation3::from_matrix_unchecked(Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0))
+}
 
 /// The point whose velocity a Jacobian maps to (its origin, for the angular rows nothing changes).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -125,5 +131,23 @@ impl Lwr4 {
     /// Geometric Jacobian of `point` at `q`: rows (v, w) in base axes, v the velocity of the point.
     pub fn jacobian(&self, q: &JointVector, point: ReferencePoint) -> Jacobian {
         jacobian_at(&link_frames(q), &self.point_in_flange(point))
+    }
+
+    /// Smallest singular value of `point`'s Jacobian at `q`: how far the arm is from a
+    /// singularity there (the controller's damping starts at 0.1).
+    pub fn sigma_min(&self, q: &JointVector, point: ReferencePoint) -> f64 {
+        self.jacobian(q, point)
+            .svd(false, false)
+            .singular_values
+            .min()
+    }
+
+    /// The flange pose that puts the tool tip at `tip` (frame B) facing the flank (eq. 3).
+    pub fn flange_for_tool_tip(&self, tip: &Vector3<f64>) -> Pose {
+        let tool = Pose::from_parts(
+            Translation3::from(*tip),
+            flank_facing_rotation() * self.e_t_tool.rotation,
+        );
+        tool * self.e_t_tool.inverse()
     }
 }

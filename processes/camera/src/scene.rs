@@ -49,14 +49,7 @@ pub fn truth_from_scenario(
     Ok(truth)
 }
 
-/// `B_R_E` with the tool perpendicular to the flank (paper eq. 3, as in
-/// `cell_controller::hand_approach::flank_facing_rotation`): E's z axis along base -Y (towards
-/// a flank at negative y), E's x axis up along base Z.
-pub fn flank_facing_rotation() -> nalgebra::Rotation3<f64> {
-    nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
-        0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0,
-    ))
-}
+pub use shared_types::robot::flank_facing_rotation;
 
 /// The flange pose `B_T_E` facing the flank with its origin at `position` (frame B) [m].
 pub fn flank_facing_flange(position: [f64; 3]) -> Pose {

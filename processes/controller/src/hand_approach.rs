@@ -2,13 +2,10 @@
 //! the flange rotation fixed by eq. 3.
 
 use crate::task::{pose_task, Task};
-use nalgebra::{Matrix3, Rotation3, Translation3, Vector3};
+use nalgebra::{Rotation3, Translation3, Vector3};
 use shared_types::robot::{LinkFrames, Pose};
 
-/// `B_R_E*` of eq. 3: the tool perpendicular to the flank, E axes as in the paper's Fig. 1.
-pub fn flank_facing_rotation() -> Rotation3<f64> {
-    Rotation3::from_matrix_unchecked(Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0))
-}
+pub use shared_types::robot::flank_facing_rotation;
 
 /// Axis-aligned box of realistic hand positions in B [m]; samples outside are rejected (Sect. IV-A).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -6,7 +6,7 @@ mod common;
 use cell_world_sim::WorldSim;
 use common::*;
 use nalgebra::Vector3;
-use shared_types::robot::{link_frames, JointLimits, JointVector, Lwr4};
+use shared_types::robot::{link_frames, JointLimits, JointVector, Lwr4, ReferencePoint};
 
 /// Joints keep at least this fraction of their range from either limit.
 const MIN_LIMIT_MARGIN: f64 = 0.10;
@@ -79,24 +79,22 @@ fn seeds_layouts_and_scripts_differ_between_scenarios() {
 #[test]
 fn every_start_pose_faces_the_flank_comfortably() {
     let cell = cell();
-    let robot = Lwr4 {
-        e_t_tool: cell.calibration.tool_in_flange.to_pose(),
-        ..Lwr4::default()
-    };
+    let robot = Lwr4::from_config(&cell);
+    let limits = JointLimits::lwr4();
     for (name, s) in scenarios() {
         let q = JointVector::from(s.robot.start_q);
         let z = link_frames(&q).flange().rotation * Vector3::z();
         let angle = z.angle(&-Vector3::y()).to_degrees();
         assert!(angle < 3.0, "{name}: flange z is {angle:.2} deg off -Y_B");
         assert!(
-            limit_margin(&q) > MIN_LIMIT_MARGIN,
+            limits.margin(&q) > MIN_LIMIT_MARGIN,
             "{name}: margin {}",
-            limit_margin(&q)
+            limits.margin(&q)
         );
         assert!(
-            sigma_min(&q) > MIN_SIGMA,
+            robot.sigma_min(&q, ReferencePoint::Flange) > MIN_SIGMA,
             "{name}: sigma_min {}",
-            sigma_min(&q)
+            robot.sigma_min(&q, ReferencePoint::Flange)
         );
         // The tool tip is 0.1-0.2 m in front of the screw tips, over the grid.
         let tip = robot.tool_pose(&q).translation.vector;
@@ -117,12 +115,12 @@ fn every_start_pose_faces_the_flank_comfortably() {
 #[test]
 fn every_hole_is_reachable_with_the_tool_on_its_screw_tip() {
     let cell = cell();
-    let e_t_tool = cell.calibration.tool_in_flange.to_pose();
+    let robot = Lwr4::from_config(&cell);
     let limits = JointLimits::lwr4();
     for (name, s) in scenarios() {
         let start = JointVector::from(s.robot.start_q);
         for id in 0..s.flank.hole_count() {
-            let target = flange_for_tip(&Vector3::from(s.flank.screw_tip(id)), &e_t_tool);
+            let target = robot.flange_for_tool_tip(&Vector3::from(s.flank.screw_tip(id)));
             let (q, err) = ik(&target, &start);
             assert!(err < 1e-9, "{name} hole {id}: IK error {err}");
             assert!(
@@ -130,14 +128,14 @@ fn every_hole_is_reachable_with_the_tool_on_its_screw_tip() {
                 "{name} hole {id}: {q:?} outside the limits"
             );
             assert!(
-                limit_margin(&q) > MIN_LIMIT_MARGIN,
+                limits.margin(&q) > MIN_LIMIT_MARGIN,
                 "{name} hole {id}: margin {}",
-                limit_margin(&q)
+                limits.margin(&q)
             );
             assert!(
-                sigma_min(&q) > MIN_SIGMA,
+                robot.sigma_min(&q, ReferencePoint::Flange) > MIN_SIGMA,
                 "{name} hole {id}: sigma_min {}",
-                sigma_min(&q)
+                robot.sigma_min(&q, ReferencePoint::Flange)
             );
         }
     }

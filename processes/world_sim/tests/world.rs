@@ -10,7 +10,7 @@ use cell_world_sim::robot::JointCommand;
 use cell_world_sim::{WorldEvents, WorldSim};
 use common::*;
 use nalgebra::Vector3;
-use shared_types::robot::{JointVector, Pose};
+use shared_types::robot::{JointVector, Lwr4};
 use shared_types::samples::{contact, HoleState, RobotState, WorldTruth};
 use shared_types::scenario::Scenario;
 use shared_types::validate::Validate;
@@ -100,8 +100,7 @@ fn three_screws() -> Scenario {
 
 /// Joint positions that put the tool tip at `tip` facing the flank.
 fn joints_for_tip(tip: Vector3<f64>, seed: &JointVector) -> JointVector {
-    let e_t_tool: Pose = cell().calibration.tool_in_flange.to_pose();
-    let (q, err) = ik(&flange_for_tip(&tip, &e_t_tool), seed);
+    let (q, err) = ik(&Lwr4::from_config(&cell()).flange_for_tool_tip(&tip), seed);
     assert!(err < 1e-9);
     q
 }

@@ -80,6 +80,16 @@ impl JointLimits {
         (0..JOINTS).all(|i| q[i] >= self.q_min[i] && q[i] <= self.q_max[i])
     }
 
+    /// Smallest distance of any joint of `q` to its nearer limit, as a fraction of that
+    /// joint's range (0.5 at the midpoints, negative outside).
+    pub fn margin(&self, q: &JointVector) -> f64 {
+        (0..JOINTS)
+            .map(|i| {
+                (q[i] - self.q_min[i]).min(self.q_max[i] - q[i]) / (self.q_max[i] - self.q_min[i])
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Checks that every range is non-empty and every rate limit positive and finite.
     pub fn validate(&self) -> Result<(), JointLimitsError> {
         for joint in 0..JOINTS {

@@ -2,11 +2,11 @@
 //! on, in one invocation: simulated seconds, wall seconds and their ratio per run, medians
 //! over the runs, and what the recorder costs.
 
-use anyhow::{bail, Context, Result};
+use crate::own_cell::OwnCell;
+use anyhow::{bail, Result};
 use cell_runtime::clock::monotonic_ns;
 use serde_json::json;
 use std::path::PathBuf;
-use std::process::Command;
 
 /// Arguments of `cell bench run`.
 #[derive(Debug, clap::Args)]
@@ -43,45 +43,11 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Runs `cell run` once in a cell of its own and reads its summary.
 fn one_run(args: &BenchRunArgs, tap: bool, k: usize) -> Result<Figures> {
-    let dir = tempfile::tempdir()?;
-    let out = dir.path().join("out");
-    let exe = std::env::current_exe()?;
-    let mut cmd = Command::new(exe);
-    cmd.arg("run")
-        .arg("--scenario")
-        .arg(&args.scenario)
-        .arg("--config")
-        .arg(&args.config)
-        .arg("--out")
-        .arg(&out)
-        .arg("--iox-root")
-        .arg(dir.path().join("iox"))
-        .args([
-            "--iox-prefix",
-            &format!("br{}_{k}_{}_", std::process::id(), tap as u8),
-        ])
-        .args(["--clock", "sim"]);
-    if !tap {
-        cmd.arg("--no-tap");
-    }
+    let cell = OwnCell::new(&format!("br{k}_{}_", tap as u8))?;
+    let out = tempfile::tempdir()?;
     let started = monotonic_ns();
-    let output = cmd.output().context("starting cell run")?;
+    let (s, _) = cell.run_summary(&args.config, &args.scenario, out.path(), tap)?;
     let process_wall_s = (monotonic_ns() - started) as f64 / 1e9;
-    let text = std::fs::read_to_string(out.join("summary.json")).with_context(|| {
-        format!(
-            "cell run left no summary: {}",
-            String::from_utf8_lossy(&output.stderr)
-        )
-    })?;
-    let s: serde_json::Value = serde_json::from_str(&text)?;
-    if s["clock"] != "sim" {
-        bail!("the run was not on simulated time: {}", s["clock"]);
-    }
-    let settings = cell_runtime::node::IpcSettings::new(
-        &format!("{}/", dir.path().join("iox").display()),
-        &format!("br{}_{k}_{}_", std::process::id(), tap as u8),
-    )?;
-    let _ = cell_runtime::node::remove_shared_memory(&settings);
     Ok(Figures {
         sim_s: s["duration_s"].as_f64().unwrap_or(0.0),
         wall_s: s["wall"]["duration_s"].as_f64().unwrap_or(f64::NAN),

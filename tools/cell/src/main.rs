@@ -1,6 +1,7 @@
 //! `cell`: the robotcell command line. Each subcommand lives in its own module; this file
 //! only parses and dispatches.
 
+mod accuracy;
 mod bench_control;
 mod bench_ipc;
 mod bench_run;
@@ -10,6 +11,7 @@ mod chaos_plot;
 mod check;
 mod install;
 mod launcher;
+mod own_cell;
 mod probe;
 mod rearm;
 mod recording_plot;
@@ -69,6 +71,8 @@ enum EvalCommand {
     Vision(vision::EvalVisionArgs),
     /// Screw vision re-run on a recorded run's camera images, scored against its world/truth.
     Recording(vision::EvalRecordingArgs),
+    /// Where the tool lands on N generated cells (calibrated where the camera mount is off).
+    Accuracy(accuracy::EvalAccuracyArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -111,6 +115,7 @@ fn main() {
         Command::Bench(BenchCommand::Run(args)) => bench_run::run(args),
         Command::Eval(EvalCommand::Vision(args)) => vision::eval(args),
         Command::Eval(EvalCommand::Recording(args)) => vision::eval_recording(args),
+        Command::Eval(EvalCommand::Accuracy(args)) => accuracy::run(args),
         Command::Tap(args) => cell_recorder::tap::run(args),
         Command::Plot(args) => cell_recorder::plot::run(args),
         Command::Replay(args) => cell_recorder::replay::run(args),

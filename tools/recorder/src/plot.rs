@@ -228,7 +228,16 @@ fn draw(fig: &Figure3, path: &Path, width: u32, height: u32) -> Result<(), Strin
     } else {
         let (left, right) = root.split_horizontally(width - (height / 2).min(width / 3));
         let (scatter, _) = right.split_vertically(height / 2);
-        offsets_panel(&scatter, &fig.offsets_mm)?;
+        let touches = OffsetSeries {
+            name: "",
+            color: RED,
+            touches: fig
+                .offsets_mm
+                .iter()
+                .map(|(hole, v)| (hole.to_string(), *v))
+                .collect(),
+        };
+        offsets_panel(&scatter, "tool tip - hole at each touch", &[touches])?;
         left
     };
     let (top, bottom) = curves.split_vertically(height / 2);
@@ -335,18 +344,51 @@ fn panel<DB: DrawingBackend>(
 /// The circle drawn around the holes [mm]: issue 20's accuracy goal.
 const OFFSET_CIRCLE_MM: f64 = 0.5;
 
+/// One group of touches in an offsets scatter: a legend name, a colour, and each touch's
+/// label (empty for none) and tool tip minus hole centre, base x and z [mm].
+pub struct OffsetSeries<'a> {
+    /// Legend entry (empty: none).
+    pub name: &'a str,
+    /// Dot colour.
+    pub color: RGBColor,
+    /// The touches.
+    pub touches: Vec<(String, [f64; 2])>,
+}
+
+/// Draws `series` as one square scatter of touch offsets into `path`, with the 0.5 mm goal
+/// circle (`cell eval accuracy`).
+pub fn plot_offsets(
+    path: &Path,
+    caption: &str,
+    series: &[OffsetSeries<'_>],
+    side: u32,
+) -> Result<(), PlotError> {
+    register_font();
+    let draw = || {
+        let root = BitMapBackend::new(path, (side, side)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        offsets_panel(&root, caption, series)?;
+        root.present().map_err(|e| e.to_string())
+    };
+    draw().map_err(|reason| PlotError::Draw {
+        path: path.into(),
+        reason,
+    })
+}
+
 fn offsets_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
-    offsets: &[(u32, [f64; 2])],
+    caption: &str,
+    series: &[OffsetSeries<'_>],
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    let reach = offsets
+    let reach = series
         .iter()
-        .flat_map(|(_, v)| v.map(f64::abs))
+        .flat_map(|s| s.touches.iter().flat_map(|(_, v)| v.map(f64::abs)))
         .fold(OFFSET_CIRCLE_MM * 2.0, f64::max)
         * 1.15;
     let mut chart = ChartBuilder::on(area)
-        .caption("tool tip - hole at each touch", ("sans-serif", 18))
+        .caption(caption, ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(50)
@@ -368,15 +410,26 @@ fn offsets_panel<DB: DrawingBackend>(
         .map_err(err)?
         .label(format!("{OFFSET_CIRCLE_MM} mm"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5)));
-    for (hole, [dx, dz]) in offsets {
-        let dot = Circle::new((*dx, *dz), 5, RED.filled());
-        let label = Text::new(
-            format!("{hole}"),
-            (*dx + reach * 0.03, *dz + reach * 0.03),
-            ("sans-serif", 14).into_font().color(&BLACK),
-        );
-        chart.draw_series([dot]).map_err(err)?;
-        chart.draw_series([label]).map_err(err)?;
+    for s in series {
+        let color = s.color;
+        let dots = s
+            .touches
+            .iter()
+            .map(|(_, [dx, dz])| Circle::new((*dx, *dz), 5, color.filled()));
+        let drawn = chart.draw_series(dots).map_err(err)?;
+        if !s.name.is_empty() {
+            drawn
+                .label(s.name)
+                .legend(move |(x, y)| Circle::new((x + 10, y), 5, color.filled()));
+        }
+        for (label, [dx, dz]) in s.touches.iter().filter(|(l, _)| !l.is_empty()) {
+            let text = Text::new(
+                label.clone(),
+                (*dx + reach * 0.03, *dz + reach * 0.03),
+                ("sans-serif", 14).into_font().color(&BLACK),
+            );
+            chart.draw_series([text]).map_err(err)?;
+        }
     }
     chart
         .configure_series_labels()
