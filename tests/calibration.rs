@@ -1,7 +1,7 @@
 //! Issue 6: touch calibration. With the coarse shipped config, calibration_error.toml's camera
-//! mount is 5 mm and 2 degrees off. `cell calibrate` teaches E,sa_T_E* (eq. 26) on three
-//! screws; with the config it writes, `cell run` must touch 3 of 3 screws within 2 mm, with no
-//! collision. Issue 20: the shipped approach is what teaching on three_screws (whose true
+//! mount is 5 mm and 2 degrees off. `cell calibrate --camera-mount` fits the mount to the holes
+//! it sees (issue 20), then teaches E,sa_T_E* (eq. 26) on three screws; with the config it
+//! writes, `cell run` must touch 3 of 3 screws within 0.5 mm, with no collision. Issue 20: the shipped approach is what teaching on three_screws (whose true
 //! calibration is the shipped one) gives today, so a change to vision or to SA that moves where
 //! SA ends fails here instead of moving every touch aside.
 
@@ -10,9 +10,9 @@ use shared_types::config::CellConfig;
 use std::path::Path;
 use std::time::Duration;
 
-/// `cell calibrate --scenario SCENARIO --out OUT` under `iso` with the shipped config; its
-/// output lines.
-fn teach(iso: &Isolation, scenario: &Path, out: &Path) -> Vec<String> {
+/// `cell calibrate --scenario SCENARIO --out OUT [EXTRA]` under `iso` with the shipped
+/// config; its output lines.
+fn teach(iso: &Isolation, scenario: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
     let mut args = vec![
         "calibrate".to_string(),
         "--scenario".into(),
@@ -20,6 +20,7 @@ fn teach(iso: &Isolation, scenario: &Path, out: &Path) -> Vec<String> {
         "--out".into(),
         out.display().to_string(),
     ];
+    args.extend(extra.iter().map(|a| a.to_string()));
     args.extend(iso.cell_args(&shipped_config()));
     let mut teach = Proc::start(&bin("cell"), &args);
     let status = teach.wait_exit(Duration::from_secs(300));
@@ -50,6 +51,7 @@ fn the_shipped_approach_is_what_teaching_gives_today() {
         &iso,
         &workspace().join("deploy/scenarios/three_screws.toml"),
         &fresh,
+        &[],
     );
     let taught = lines
         .iter()
@@ -71,13 +73,33 @@ fn the_shipped_approach_is_what_teaching_gives_today() {
 }
 
 #[test]
-fn the_taught_approach_seats_the_tool_on_every_screw() {
+fn the_fitted_mount_and_taught_approach_seat_the_tool_on_every_screw() {
     let iso = Isolation::new("calib");
     let calibrated = iso.dir.path().join("calibrated.toml");
     let scenario = workspace().join("deploy/scenarios/calibration_error.toml");
-    teach(&iso, &scenario, &calibrated);
+    let lines = teach(&iso, &scenario, &calibrated, &["--camera-mount"]);
     let text = std::fs::read_to_string(&calibrated).unwrap();
     assert!(text.contains("the mean over holes"), "{text}");
+    assert!(
+        lines.iter().any(|l| l.starts_with("E_T_C fitted to")),
+        "{}",
+        lines.join("\n")
+    );
+    // The fitted mount is the scenario's true one, not the config's coarse one.
+    let fitted: CellConfig = toml::from_str(&text).unwrap();
+    let truth: shared_types::scenario::Scenario =
+        toml::from_str(&std::fs::read_to_string(&scenario).unwrap()).unwrap();
+    let off = fitted.calibration.camera_in_flange.to_pose().inverse()
+        * truth.truth.camera_in_flange.to_pose();
+    println!(
+        "fitted E_T_C is {:.3} mm and {:.4} deg from the truth",
+        off.translation.vector.norm() * 1e3,
+        off.rotation.angle().to_degrees()
+    );
+    assert!(
+        off.translation.vector.norm() < 1e-3 && off.rotation.angle().to_degrees() < 0.1,
+        "fitted E_T_C is {off:?} from the truth"
+    );
 
     let run = run_scenario(
         &iso,
@@ -86,7 +108,7 @@ fn the_taught_approach_seats_the_tool_on_every_screw() {
         Duration::from_secs(600),
     );
     let log = &run.log;
-    run.assert_all_touched(3, 2.0);
+    run.assert_all_touched(3, 0.5);
     assert!(
         run.status.success(),
         "cell run exited with {}\n{log}",

@@ -12,7 +12,7 @@ use crate::params::ControllerParams;
 use crate::screw_approach::screw_approach_task;
 use crate::task::{pose_task, Task};
 use crate::tightening::{Tightening, TighteningPhase};
-use crate::velocity_limits::scale_to_velocity_limits;
+use crate::velocity_limits::{position_bounded_v_max, scale_to_velocity_limits};
 use nalgebra::{Vector3, Vector6};
 use shared_types::robot::{link_frames, JointVector, LinkFrames};
 
@@ -205,6 +205,9 @@ impl Controller {
         let grad_h = joint_limit_gradient(q, &p.robot.limits);
         let q_dot = joint_velocity(&inverse, &task.error, &grad_h, &p.gains);
         let v_max = p.robot.limits.v_max * p.velocity_fraction;
+        // Bounded from the generator's own position, which is what gets commanded.
+        let commanded = self.otg.state();
+        let v_max = position_bounded_v_max(&commanded, &q_dot, &p.robot.limits, &v_max, p.period);
         (out.law_velocity, out.velocity_scale) = scale_to_velocity_limits(&q_dot, &v_max);
         out.damping = inverse.damping();
         out.task_error = task.error;

@@ -161,6 +161,8 @@ pub struct Track {
     suspect: Option<Suspect>,
     hits: u32,
     matched: bool,
+    /// Its detection is one of this image's drift-fit pairs.
+    fitted: bool,
 }
 
 impl Track {
@@ -183,12 +185,21 @@ impl Track {
             suspect: None,
             hits: 1,
             matched: true,
+            fitted: false,
         }
     }
 
     /// True when a detection of this image joined it.
     pub fn detected(&self) -> bool {
         self.matched
+    }
+
+    /// Its detection in this image measures the drift: an empty hole that the tool does not
+    /// cover and that does not look as if a screw were going in (either spoils the blob's
+    /// centroid by a millimetre or more). Such a hole still follows its own detection, which
+    /// its patch comparisons need, but never places the others.
+    fn measured(&self) -> bool {
+        self.matched && self.content == Content::Empty && self.suspect.is_none() && !self.occluded
     }
 
     /// The state published for it.
@@ -265,14 +276,25 @@ impl Tracker {
 
     /// Folds one image's detections into the table.
     pub fn update(&mut self, detections: &[Detection], ctx: &FrameContext<'_>) {
+        let previous = self.drift;
         self.associate(detections);
-        self.follow_drift();
+        self.follow_drift(&previous);
         self.tracks.retain(|t| t.id.is_some() || t.matched);
         self.start_new(detections);
         for i in 0..self.tracks.len() {
             self.refresh(i, ctx);
         }
         self.judge_fresh_looks();
+        // A hole whose detection entered this image's fit turned out to be covered by the tool
+        // or changing (a screw going in): fit again without it, so its spoiled centroid does
+        // not set the drift that places every hole not measured (and whose slopes stay while
+        // the next images measure too few holes to fit their own).
+        if self.tracks.iter().any(|t| t.fitted && !t.measured()) {
+            for t in self.tracks.iter_mut() {
+                t.fitted &= t.measured();
+            }
+            self.follow_drift(&previous);
+        }
         for t in self.tracks.iter_mut() {
             if let Some(id) = t.id {
                 if id < 64 && ctx.tightened_mask & (1 << id) != 0 {
@@ -299,6 +321,7 @@ impl Tracker {
         self.claimed.resize(detections.len(), false);
         for t in self.tracks.iter_mut() {
             t.matched = false;
+            t.fitted = false;
         }
         self.fit_pairs.clear();
         for &(_, ti, di) in &self.pairs {
@@ -310,9 +333,9 @@ impl Tracker {
             self.claimed[di] = true;
             let d = &detections[di];
             if t.content == Content::Empty {
-                self.fit_pairs.push((t.map_position, d.base_position));
                 t.base_position = d.base_position;
             }
+            t.fitted = t.measured();
             t.hits += 1;
             if t.id.is_none() && self.next_id < MAX_HOLES as u32 {
                 t.id = Some(self.next_id);
@@ -321,19 +344,21 @@ impl Tracker {
         }
     }
 
-    /// Fits this image's drift and places every hole it did not measure accordingly.
-    fn follow_drift(&mut self) {
+    /// Fits this image's drift from `previous` to the holes it measured, and places every
+    /// hole it did not measure accordingly.
+    fn follow_drift(&mut self, previous: &ViewDrift) {
         let rule = FitRule {
             // A detection is matched within a diameter; a wrong match is off by more than a
             // radius from the others' common shift.
             inlier_radius: self.parts.hole_diameter_m / 2.0,
             min_spread: self.parts.hole_diameter_m,
         };
-        if let Some(drift) =
-            ViewDrift::fit(&self.fit_pairs, &self.drift, &rule, &mut self.fit_scratch)
-        {
-            self.drift = drift;
+        self.fit_pairs.clear();
+        for t in self.tracks.iter().filter(|t| t.fitted) {
+            self.fit_pairs.push((t.map_position, t.base_position));
         }
+        self.drift = ViewDrift::fit(&self.fit_pairs, previous, &rule, &mut self.fit_scratch)
+            .unwrap_or(*previous);
         for t in self.tracks.iter_mut() {
             if !(t.matched && t.content == Content::Empty) {
                 t.base_position = self.drift.apply(&t.map_position);
@@ -651,6 +676,17 @@ mod tests {
         detections: &[Detection],
         k: u64,
     ) {
+        step_under(tracker, view, pixels, detections, k, &ToolHull::default());
+    }
+
+    fn step_under(
+        tracker: &mut Tracker,
+        view: &View,
+        pixels: &[u8],
+        detections: &[Detection],
+        k: u64,
+        tool: &ToolHull,
+    ) {
         let ctx = FrameContext {
             view,
             half: GreyImage {
@@ -659,11 +695,54 @@ mod tests {
                 height: IMAGE_HEIGHT / 2,
                 stride: IMAGE_WIDTH / 2,
             },
-            tool: &ToolHull::default(),
+            tool,
             image_sequence: k,
             tightened_mask: 0,
         };
         tracker.update(detections, &ctx);
+    }
+
+    #[test]
+    fn a_hole_the_tool_covers_does_not_move_the_others() {
+        let view = view_facing_flank(0.25, 0.0, 0.7);
+        let truth: Vec<Vector3<f64>> = (0..6)
+            .map(|i| {
+                Vector3::new(
+                    -0.04 + 0.04 * (i % 3) as f64,
+                    -0.6,
+                    0.68 + 0.04 * (i / 3) as f64,
+                )
+            })
+            .collect();
+        let mut t = tracker();
+        let pixels = vec![128u8; IMAGE_WIDTH / 2 * IMAGE_HEIGHT / 2];
+        for k in 0..3 {
+            step(&mut t, &view, &seen(&view, &truth, Vector3::zeros()), k);
+        }
+        let before: Vec<Vector3<f64>> = (0..6).map(|id| position_of(&t, id)).collect();
+        // The tool's edge crosses hole 4: its blob's centroid moves 1.5 mm.
+        let covered = view.project(&truth[4]).unwrap();
+        let mut tool = ToolHull::default();
+        for (i, (dx, dy)) in [(-6.0, -6.0), (6.0, -6.0), (6.0, 6.0), (-6.0, 6.0)]
+            .iter()
+            .enumerate()
+        {
+            tool.points[i] = covered + Vector2::new(*dx, *dy);
+        }
+        tool.len = 4;
+        let mut detections = seen(&view, &truth, Vector3::zeros());
+        detections[4] = seen(&view, &truth[4..5], Vector3::new(0.0015, 0.0, 0.0))[0];
+        for k in 3..6 {
+            step_under(&mut t, &view, &pixels, &detections, k, &tool);
+            for (id, b) in before.iter().enumerate().filter(|(id, _)| *id != 4) {
+                let now = position_of(&t, id as u32);
+                assert!(
+                    (now - b).norm() < 1e-9,
+                    "hole {id} moved {} m",
+                    (now - b).norm()
+                );
+            }
+        }
     }
 
     /// (true position, content) of every hole of the table whose position is within a radius

@@ -4,6 +4,7 @@
 
 use anyhow::{bail, Context, Result};
 use cell_runtime::node::IpcSettings;
+use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -31,6 +32,14 @@ impl OwnCell {
     /// `cell <sub> --config <config>` on simulated time in this cell.
     pub fn command(&self, sub: &str, config: &Path) -> Result<Command> {
         let mut cmd = Command::new(std::env::current_exe()?);
+        // SAFETY: only async-signal-safe calls between fork and exec. The child stops with
+        // this process, however it ends.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
         cmd.arg(sub)
             .arg("--config")
             .arg(config)

@@ -43,6 +43,10 @@ pub struct EvalAccuracyArgs {
     /// Screws `cell calibrate` teaches on, in cells whose camera mount is off.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
     teach_screws: u32,
+    /// In cells whose camera mount is off, teach only the approach, as the paper did, and
+    /// keep the config's coarse mount (by default the mount is fitted first).
+    #[arg(long)]
+    keep_camera_mount: bool,
     /// Where accuracy.json, accuracy.png and cells/NN/ go.
     #[arg(long, default_value = "out/accuracy")]
     out: PathBuf,
@@ -255,6 +259,9 @@ fn run_cell(
                 .arg("--out")
                 .arg(&calibrated)
                 .args(["--screws", &args.teach_screws.to_string()]);
+            if !args.keep_camera_mount {
+                cmd.arg("--camera-mount");
+            }
             let output = own.output(&mut cmd)?;
             log(&dir.join("calibrate.log"), &output)?;
             if !output.status.success() {
