@@ -14,13 +14,13 @@
 //!
 //! Every Mat is allocated once; a steady stream of frames allocates no image buffer.
 
-use crate::geometry::{Footprint, View};
+use crate::geometry::{CameraModel, Footprint, View};
 use crate::VisionError;
 use nalgebra::{Vector2, Vector3};
 use opencv::core::{self, Mat, Point, Rect, Scalar, Size, ToInputArray, CV_16S, CV_32S, CV_8U};
 use opencv::imgproc;
 use opencv::prelude::*;
-use shared_types::samples::{IMAGE_HEIGHT, IMAGE_WIDTH};
+use shared_types::samples::{CameraImage, IMAGE_HEIGHT, IMAGE_WIDTH};
 
 /// A hole pixel reflects at most this fraction of the light of the flank around it.
 pub const DARK_RATIO: f64 = 0.75;
@@ -140,6 +140,23 @@ impl Detector {
     /// The half-resolution frame of the last [`Detector::detect`] call (for patch sampling).
     pub fn small(&self) -> &Mat {
         &self.small
+    }
+
+    /// Finds the holes in a camera image through `model`'s view at its capture; fills
+    /// `self.detections` and returns the view.
+    pub fn detect_image(
+        &mut self,
+        image: &CameraImage,
+        model: &CameraModel,
+    ) -> Result<View, VisionError> {
+        let view = model.view(&image.q_at_capture);
+        let frame = Mat::new_rows_cols_with_data::<u8>(
+            IMAGE_HEIGHT as i32,
+            IMAGE_WIDTH as i32,
+            &image.pixels,
+        )?;
+        self.detect(&frame, &image.pixels, &view)?;
+        Ok(view)
     }
 
     /// Finds the holes in `frame` (1024x768 mono8) seen from `view`; fills `self.detections`.

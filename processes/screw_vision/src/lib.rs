@@ -41,7 +41,6 @@ pub mod track;
 
 use detect::Detector;
 use geometry::{CameraModel, ToolHull};
-use opencv::core::Mat;
 use opencv::prelude::*;
 use patch::GreyImage;
 use shared_types::config::CellConfig;
@@ -126,13 +125,7 @@ impl ScrewVision {
         tightened_mask: u64,
     ) -> Result<StepReport, VisionError> {
         image.validate().map_err(VisionError::Frame)?;
-        let view = self.model.view(&image.q_at_capture);
-        let frame = Mat::new_rows_cols_with_data::<u8>(
-            IMAGE_HEIGHT as i32,
-            IMAGE_WIDTH as i32,
-            &image.pixels,
-        )?;
-        self.detector.detect(&frame, &image.pixels, &view)?;
+        let view = self.detector.detect_image(image, &self.model)?;
         view.tool_silhouette(&mut self.hull);
         let small = self.detector.small();
         let half = GreyImage {

@@ -11,10 +11,9 @@ use cell_runtime::ports::Latest;
 use cell_screw_vision::detect::Detector;
 use cell_screw_vision::geometry::{CameraModel, ToolHull};
 use nalgebra::Vector3;
-use opencv::core::Mat;
 use shared_types::config::CellConfig;
 use shared_types::robot::JointVector;
-use shared_types::samples::{CameraImage, HoleState, WorldTruth, IMAGE_HEIGHT, IMAGE_WIDTH};
+use shared_types::samples::{CameraImage, HoleState, WorldTruth};
 
 /// One image in this many is searched (images from nearly the same pose add little).
 pub const SIGHT_EVERY: u64 = 5;
@@ -61,13 +60,7 @@ impl Sighter {
         if !self.images_seen.is_multiple_of(SIGHT_EVERY) {
             return Ok(());
         }
-        let view = self.model.view(&image.q_at_capture);
-        let frame = Mat::new_rows_cols_with_data::<u8>(
-            IMAGE_HEIGHT as i32,
-            IMAGE_WIDTH as i32,
-            &image.pixels,
-        )?;
-        self.detector.detect(&frame, &image.pixels, &view)?;
+        let view = self.detector.detect_image(image, &self.model)?;
         view.tool_silhouette(&mut self.hull);
         let holes = &truth.holes[..truth.hole_count as usize];
         let gate = match_gate(holes.iter().map(|h| Vector3::from(h.position)));
