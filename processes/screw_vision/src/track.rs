@@ -195,11 +195,17 @@ impl Track {
     }
 
     /// Its detection in this image measures the drift: an empty hole that the tool does not
-    /// cover and that does not look as if a screw were going in (either spoils the blob's
-    /// centroid by a millimetre or more). Such a hole still follows its own detection, which
-    /// its patch comparisons need, but never places the others.
+    /// cover, that does not look as if a screw were going in, and that has been judged empty
+    /// since it came (back) into view (a screw put in while the camera looked away shows first
+    /// near the border, where it is not judged yet). Each of these spoils the blob's centroid by
+    /// a millimetre or more. Such a hole still follows its own detection, which its patch
+    /// comparisons need, but never places the others.
     fn measured(&self) -> bool {
-        self.matched && self.content == Content::Empty && self.suspect.is_none() && !self.occluded
+        self.matched
+            && self.content == Content::Empty
+            && self.suspect.is_none()
+            && !self.occluded
+            && !self.returning
     }
 
     /// The state published for it.
@@ -285,8 +291,8 @@ impl Tracker {
             self.refresh(i, ctx);
         }
         self.judge_fresh_looks();
-        // A hole whose detection entered this image's fit turned out to be covered by the tool
-        // or changing (a screw going in): fit again without it, so its spoiled centroid does
+        // A hole whose detection entered this image's fit turned out to be covered by the tool,
+        // back in view, or changing (a screw going in): fit again without it, so its spoiled centroid does
         // not set the drift that places every hole not measured (and whose slopes stay while
         // the next images measure too few holes to fit their own).
         if self.tracks.iter().any(|t| t.fitted && !t.measured()) {
@@ -473,8 +479,10 @@ fn locate(b_x: &Vector3<f64>, parts: &Parts, view: &View) -> Option<(Spot, Footp
     Some((spot, footprint))
 }
 
-/// The hole was not judged in this image: the next judgement starts afresh.
+/// The hole was not judged in this image: the next judgement starts afresh, as a hole back in
+/// view (whose detections place no other hole until then).
 fn forget_look(t: &mut Track) {
+    t.returning = true;
     t.previous = None;
     t.suspect = None;
     t.correlation = 1.0;
@@ -856,5 +864,76 @@ mod tests {
         let c = contents(&t, &truth);
         assert!(matches!(c[0], Some(Content::Inserted { .. })), "{c:?}");
         assert!(c[1..].iter().all(|c| *c == Some(Content::Empty)), "{c:?}");
+    }
+
+    /// Two rows; the camera looks away from hole 0 (upper row) and back, to where hole 0 sits
+    /// by the image's edge. There its blob is off by 1.5 mm (a screw went in meanwhile) and only
+    /// the lower row is seen besides: the upper row's other holes must stay where they were.
+    #[test]
+    fn a_hole_back_in_view_does_not_move_the_others() {
+        let mut truth = row(6, 0.05);
+        truth.extend(
+            row(6, 0.05)
+                .iter()
+                .map(|b| b + Vector3::new(0.0, 0.0, -0.04)),
+        );
+        let (home, away) = (
+            view_facing_flank(0.25, 0.0, 0.68),
+            view_facing_flank(0.25, 0.2, 0.68),
+        );
+        assert!(away.project(&truth[0]).is_none_or(|p| !in_image(&p)));
+        let in_view = |view: &View| -> Vec<Vector3<f64>> {
+            truth
+                .iter()
+                .filter(|b| view.project(b).is_some_and(|p| in_image(&p)))
+                .copied()
+                .collect()
+        };
+        let pixels = vec![128u8; IMAGE_WIDTH / 2 * IMAGE_HEIGHT / 2];
+        let mut t = tracker();
+        for k in 0..3 {
+            step_on(
+                &mut t,
+                &home,
+                &pixels,
+                &seen(&home, &in_view(&home), Vector3::zeros()),
+                k,
+            );
+        }
+        let id_of = |t: &Tracker, b: &Vector3<f64>| {
+            t.holes()
+                .find(|h| (h.base_position - b).norm() < 1e-9)
+                .and_then(|h| h.id)
+                .unwrap()
+        };
+        let upper: Vec<u32> = truth[..6].iter().map(|b| id_of(&t, b)).collect();
+        let before: Vec<Vector3<f64>> = upper.iter().map(|&id| position_of(&t, id)).collect();
+        for k in 3..5 {
+            step_on(
+                &mut t,
+                &away,
+                &pixels,
+                &seen(&away, &in_view(&away), Vector3::zeros()),
+                k,
+            );
+        }
+        // Back, with hole 0 a few pixels inside the image's left edge: seen, not yet judged.
+        let edge = view_facing_flank(0.25, truth[0].x + 0.141, 0.68);
+        let u = edge.project(&truth[0]).unwrap().x;
+        assert!((5.0..30.0).contains(&u), "hole 0 at u = {u}");
+        let mut back = seen(&edge, &in_view(&edge)[..], Vector3::zeros());
+        back.retain(|d| d.base_position.z < 0.69);
+        back.push(seen(&edge, &truth[..1], Vector3::new(0.0015, 0.0, 0.0))[0]);
+        for k in 5..8 {
+            step_on(&mut t, &edge, &pixels, &back, k);
+        }
+        for (id, b) in upper.iter().zip(&before).skip(1) {
+            let now = position_of(&t, *id);
+            assert!(
+                (now - b).norm() < 1e-9,
+                "hole {id} moved {} m",
+                (now - b).norm()
+            );
+        }
     }
 }
