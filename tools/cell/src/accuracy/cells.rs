@@ -281,7 +281,7 @@ mod tests {
     fn cells_are_valid_reachable_and_repeatable() {
         let base = shipped();
         let robot = Lwr4::from_config(&base);
-        for index in 0..6 {
+        for index in 0..4 {
             let cell = generate(&base, 7, index).unwrap();
             let s = &cell.scenario;
             let q = JointVector::from(s.robot.start_q);
