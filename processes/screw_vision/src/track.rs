@@ -773,6 +773,15 @@ mod tests {
     /// but not for its peers (twice).
     const SCREWED_LEVEL: f64 = 0.33;
 
+    /// The holes of `truth` that `view` sees in its image.
+    fn in_view(view: &View, truth: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
+        truth
+            .iter()
+            .filter(|b| view.project(b).is_some_and(|p| in_image(&p)))
+            .copied()
+            .collect()
+    }
+
     fn row(n: usize, pitch: f64) -> Vec<Vector3<f64>> {
         (0..n)
             .map(|i| Vector3::new((i as f64 - (n - 1) as f64 / 2.0) * pitch, -0.6, 0.7))
@@ -834,13 +843,7 @@ mod tests {
             view_facing_flank(0.25, 0.2, 0.7),
         );
         assert!(away.project(&truth[0]).is_none_or(|p| !in_image(&p)));
-        let in_view = |view: &View| -> Vec<Vector3<f64>> {
-            truth
-                .iter()
-                .filter(|b| view.project(b).is_some_and(|p| in_image(&p)))
-                .copied()
-                .collect()
-        };
+        let in_view = |view: &View| in_view(view, &truth);
         let mut t = tracker();
         let mut k = 0;
         let mut run = |t: &mut Tracker, view: &View, holes: &[(Vector3<f64>, f64)], n: usize| {
@@ -882,13 +885,7 @@ mod tests {
             view_facing_flank(0.25, 0.2, 0.68),
         );
         assert!(away.project(&truth[0]).is_none_or(|p| !in_image(&p)));
-        let in_view = |view: &View| -> Vec<Vector3<f64>> {
-            truth
-                .iter()
-                .filter(|b| view.project(b).is_some_and(|p| in_image(&p)))
-                .copied()
-                .collect()
-        };
+        let in_view = |view: &View| in_view(view, &truth);
         let pixels = vec![128u8; IMAGE_WIDTH / 2 * IMAGE_HEIGHT / 2];
         let mut t = tracker();
         for k in 0..3 {

@@ -171,12 +171,13 @@ pub fn run(args: EvalAccuracyArgs) -> Result<i32> {
         eprintln!("{}", progress_line(&result, args.cells));
         results.push(result);
     }
+    let all = Stats::of(&results);
     let report = Report {
         seed: args.seed,
         goal_max_mm: GOAL_MAX_MM,
         goal_mean_mm: GOAL_MEAN_MM,
-        goal_met: Stats::of(&results).meets_goal(),
-        all: Stats::of(&results),
+        goal_met: all.meets_goal(),
+        all,
         camera_exact: Stats::of(results.iter().filter(|r| !r.camera_off)),
         camera_off_calibrated: Stats::of(results.iter().filter(|r| r.camera_off)),
         cells: results,
