@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs the system packages robotcell builds against, if they are missing:
-# OpenCV (libopencv-dev), clang/libclang (for the opencv crate's binding generator) and
-# systemd-analyze (the unit tests verify deploy/systemd).
+# OpenCV (libopencv-dev), clang/libclang (for the opencv crate's binding generator),
+# systemd-analyze (the unit tests verify deploy/systemd) and tmux (the test of `cell top`'s
+# terminal UI drives it in a tmux pane).
 # Debian 12; runs apt-get as root, or through sudo.
 set -euo pipefail
 
@@ -11,6 +12,7 @@ command -v clang >/dev/null 2>&1 || missing+=(clang)
 ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || missing+=(libclang-dev)
 command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
 command -v systemd-analyze >/dev/null 2>&1 || missing+=(systemd)
+command -v tmux >/dev/null 2>&1 || missing+=(tmux)
 
 if [ ${#missing[@]} -eq 0 ]; then
     exit 0

@@ -486,6 +486,13 @@ pub struct ControllerStatus {
 }
 impl_payload!(ControllerStatus);
 
+impl ControllerStatus {
+    /// The latched fault halt's reason, or `None` while no halt is latched.
+    pub fn latched(&self) -> Option<HaltReason> {
+        HaltReason::from_wire(self.halt_reason).filter(|_| self.halt_latched == 1)
+    }
+}
+
 /// Why the controller refused something it was given (controller/status `last_refusal`).
 /// A refusal never moves the arm: a refused re-arm keeps the latch, a refused target halts.
 #[repr(u32)]

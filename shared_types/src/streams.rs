@@ -45,6 +45,10 @@ pub struct StreamSpec {
     pub readers: &'static [&'static str],
     /// Samples a reader may fall behind by before the oldest is overwritten.
     pub buffer: usize,
+    /// Whether the header's `source_time_ns` is a sensor's capture time (the robot's
+    /// measurement, a camera or Kinect frame, or the frame a table was computed from), so
+    /// the age of the data behind a sample can be told apart from the sample's own age.
+    pub carries_sensor_time: bool,
     /// Whether each sample also fires the paired event service, for readers that sleep until
     /// data arrives. 1 kHz streams do not: their readers run on their own clocks, and the
     /// controller must not make a syscall per sample.
@@ -100,8 +104,11 @@ fn type_name_of<T: ZeroCopySend>() -> &'static str {
 }
 
 macro_rules! spec {
+    (@sensor) => { false };
+    (@sensor sensor_time) => { true };
     ($name:literal, $t:ty, rate $rate:expr, budget $budget:expr, $crit:expr,
-     by $publisher:literal, to [$($reader:literal),*], buffer $buffer:expr) => {
+     by $publisher:literal, to [$($reader:literal),*], buffer $buffer:expr
+     $(, $sensor:ident)?) => {
         StreamSpec {
             name: $name,
             payload: stringify!($t),
@@ -113,6 +120,7 @@ macro_rules! spec {
             publisher: $publisher,
             readers: &[$($reader),*],
             buffer: $buffer,
+            carries_sensor_time: spec!(@sensor $($sensor)?),
             wakes_readers: $rate <= 100.0,
         }
     };
@@ -126,19 +134,19 @@ macro_rules! spec {
 // Buffers cover at least 100 ms of samples, so a reader that drains at 10 Hz drops nothing.
 const ROBOT_STATE_SPEC: StreamSpec = spec!("robot/state", RobotState, rate 1000.0,
     budget Some(40.0), Criticality::Critical,
-    by "world_sim", to ["controller", "camera", "screw_vision"], buffer 128);
+    by "world_sim", to ["controller", "camera", "screw_vision"], buffer 128, sensor_time);
 const ROBOT_COMMAND_SPEC: StreamSpec = spec!("robot/command", RobotCommand, rate 1000.0,
     budget Some(60.0), Criticality::Informational,
     by "controller", to ["world_sim"], buffer 128);
 const CAMERA_IMAGE_SPEC: StreamSpec = spec!("camera/image", CameraImage, rate 30.0,
     budget None, Criticality::Informational,
-    by "camera", to ["screw_vision"], buffer 4);
+    by "camera", to ["screw_vision"], buffer 4, sensor_time);
 const KINECT_SKELETON_SPEC: StreamSpec = spec!("kinect/skeleton", KinectSkeleton, rate 30.0,
     budget Some(200.0), Criticality::WhileIn(&[Mode::HandApproach]),
-    by "kinect", to ["supervisor", "controller"], buffer 8);
+    by "kinect", to ["supervisor", "controller"], buffer 8, sensor_time);
 const VISION_SCREWS_SPEC: StreamSpec = spec!("vision/screws", ScrewTable, rate 30.0,
     budget Some(200.0), Criticality::WhileIn(&[Mode::ScrewApproach]),
-    by "screw_vision", to ["supervisor", "controller"], buffer 8);
+    by "screw_vision", to ["supervisor", "controller"], buffer 8, sensor_time);
 const SUPERVISOR_MODE_SPEC: StreamSpec = spec!("supervisor/mode", SupervisorMode, rate 100.0,
     budget Some(120.0), Criticality::Critical,
     by "supervisor", to ["controller"], buffer 16);

@@ -49,16 +49,17 @@ pub fn observe_sim(ipc: &IpcSettings) -> Result<SimClock, SimClockError> {
     Ok(clock)
 }
 
-/// For a tool that publishes into a running cell now and then (`cell rearm`): the clock asked
-/// for, or when none was, the cell's simulated clock if one runs under `ipc` (its owner is
-/// alive), else real time. Puts the process on the clock it returns.
+/// For a tool that publishes into or watches a running cell (`cell rearm`, `cell top`): the
+/// clock asked for, or when none was, the cell's simulated clock if one runs under `ipc` (its
+/// owner is alive, or the launcher has created it and world_sim has not taken it yet), else
+/// real time. Puts the process on the clock it returns.
 pub fn follow_cell(
     asked: Option<ClockKind>,
     ipc: &IpcSettings,
 ) -> Result<ClockKind, SimClockError> {
     let running = || {
         std::fs::metadata(crate::sim_clock::segment_path(ipc)).is_ok()
-            && SimClock::open_or_create(ipc).is_ok_and(|c| c.owner_pid() != 0 && !c.owner_gone())
+            && SimClock::open_or_create(ipc).is_ok_and(|c| !c.owner_gone())
     };
     let kind = match asked {
         Some(kind) => kind,

@@ -67,6 +67,16 @@ impl Liveness {
 
     /// Lists every node, cleaning up the dead ones. Allocates: not for the RT thread.
     pub fn sweep(&self) -> Sweep {
+        self.list_nodes(true)
+    }
+
+    /// Lists every node and leaves the dead ones as they are (`cleaned` is false): for
+    /// monitors, which must not change the cell they look at.
+    pub fn list(&self) -> Sweep {
+        self.list_nodes(false)
+    }
+
+    fn list_nodes(&self, clean: bool) -> Sweep {
         let mut sweep = Sweep::default();
         let listed = Node::<ipc::Service>::list(&self.config, |state| {
             match state {
@@ -76,7 +86,7 @@ impl Liveness {
                 }
                 NodeState::Dead(view) => {
                     let (name, pid) = describe(view.details());
-                    let cleaned = view.try_remove_stale_resources().is_ok();
+                    let cleaned = clean && view.try_remove_stale_resources().is_ok();
                     sweep.dead.push(DeadNode { name, pid, cleaned });
                 }
                 NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}

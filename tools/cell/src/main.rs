@@ -5,6 +5,7 @@ mod accuracy;
 mod bench_control;
 mod bench_ipc;
 mod bench_run;
+mod bench_top;
 mod calibrate;
 mod chaos;
 mod chaos_plot;
@@ -16,6 +17,8 @@ mod probe;
 mod rearm;
 mod recording_plot;
 mod render;
+mod stats;
+mod top;
 mod vision;
 
 use clap::{Parser, Subcommand};
@@ -42,6 +45,8 @@ enum Command {
     Chaos(chaos::ChaosArgs),
     /// Clear the controller's fault latch (only honoured while every input is healthy).
     Rearm(rearm::RearmArgs),
+    /// Watch a running cell live in the terminal: streams, controller, screws, processes.
+    Top(top::TopArgs),
     /// Lay the cell out under a root folder (binaries, systemd units, config) for packaging.
     Install(install::InstallArgs),
     /// Record every stream of the table to MCAP (raw and Foxglove channels).
@@ -89,6 +94,8 @@ enum BenchCommand {
     Tap(cell_recorder::BenchTapArgs),
     /// A whole scenario on simulated time: simulated and wall seconds, recorder off and on.
     Run(bench_run::BenchRunArgs),
+    /// The controller's wake-up p99 and overruns on real time, without and with `cell top`.
+    Top(bench_top::BenchTopArgs),
 }
 
 fn main() {
@@ -103,6 +110,7 @@ fn main() {
         Command::Run(args) => launcher::run(args),
         Command::Check(args) => check::run(args),
         Command::Rearm(args) => rearm::run(args),
+        Command::Top(args) => top::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Chaos(args) => chaos::run(args),
         Command::Install(args) => install::run(args),
@@ -113,6 +121,7 @@ fn main() {
         Command::Bench(BenchCommand::Tap(args)) => cell_recorder::bench::run(args),
         Command::Bench(BenchCommand::Vision(args)) => vision::bench(args),
         Command::Bench(BenchCommand::Run(args)) => bench_run::run(args),
+        Command::Bench(BenchCommand::Top(args)) => bench_top::run(args),
         Command::Eval(EvalCommand::Vision(args)) => vision::eval(args),
         Command::Eval(EvalCommand::Recording(args)) => vision::eval_recording(args),
         Command::Eval(EvalCommand::Accuracy(args)) => accuracy::run(args),

@@ -31,6 +31,11 @@ impl OwnCell {
 
     /// `cell <sub> --config <config>` on simulated time in this cell.
     pub fn command(&self, sub: &str, config: &Path) -> Result<Command> {
+        self.command_on(sub, config, "sim")
+    }
+
+    /// `cell <sub> --config <config> --clock <clock>` in this cell.
+    pub fn command_on(&self, sub: &str, config: &Path, clock: &str) -> Result<Command> {
         let mut cmd = Command::new(std::env::current_exe()?);
         // SAFETY: only async-signal-safe calls between fork and exec. The child stops with
         // this process, however it ends.
@@ -45,15 +50,21 @@ impl OwnCell {
             .arg(config)
             .arg("--iox-root")
             .arg(self.dir.path().join("iox"))
-            .args(["--iox-prefix", &self.prefix, "--clock", "sim"]);
+            .args(["--iox-prefix", &self.prefix, "--clock", clock]);
         Ok(cmd)
     }
 
     /// Runs `cmd` to its end and removes what it left in shared memory.
     pub fn output(&self, cmd: &mut Command) -> Result<Output> {
         let output = cmd.output().context("starting a child cell command")?;
-        let _ = cell_runtime::node::remove_shared_memory(&self.settings()?);
+        self.remove_shared_memory()?;
         Ok(output)
+    }
+
+    /// Removes what the cell's processes left in shared memory.
+    pub fn remove_shared_memory(&self) -> Result<()> {
+        let _ = cell_runtime::node::remove_shared_memory(&self.settings()?);
+        Ok(())
     }
 
     /// `cell run` of `scenario` with `config` into `out`, and the summary.json it wrote.

@@ -40,7 +40,7 @@ pub fn run(args: RearmArgs) -> Result<i32> {
     let latch = loop {
         status.poll(now_ns());
         if let Some(s) = status.sample() {
-            break HaltReason::from_wire(s.halt_reason).filter(|_| s.halt_latched == 1);
+            break s.latched();
         }
         if monotonic_ns() >= deadline {
             eprintln!(

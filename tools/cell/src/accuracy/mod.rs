@@ -9,6 +9,7 @@
 pub mod cells;
 
 use crate::own_cell::OwnCell;
+use crate::stats::percentile;
 use anyhow::{Context, Result};
 use cell_recorder::plot::{plot_offsets, OffsetSeries};
 use cell_runtime::clock::monotonic_ns;
@@ -127,14 +128,6 @@ impl Stats {
             && self.collisions == 0
             && self.mean_mm < GOAL_MEAN_MM
             && self.max_mm <= GOAL_MAX_MM
-    }
-}
-
-/// Nearest-rank percentile of sorted values (NaN when empty).
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    match sorted.len() {
-        0 => f64::NAN,
-        n => sorted[((p * n as f64).ceil() as usize).clamp(1, n) - 1],
     }
 }
 
@@ -393,13 +386,5 @@ mod tests {
         assert!(!Stats::of([&short]).meets_goal(), "2 screws untouched");
         let far = result(false, vec![[0.6, 0.0], [0.0, 0.0], [0.0, 0.0]]);
         assert!(!Stats::of([&far]).meets_goal(), "0.6 mm");
-    }
-
-    #[test]
-    fn percentiles_are_nearest_rank() {
-        let v: Vec<f64> = (1..=20).map(f64::from).collect();
-        assert_eq!(percentile(&v, 0.5), 10.0);
-        assert_eq!(percentile(&v, 0.95), 19.0);
-        assert!(percentile(&[], 0.5).is_nan());
     }
 }
