@@ -383,6 +383,13 @@ fn plot_draws_figure_3_from_the_recording() {
         .map(cell_recorder::plot::Figure3::label)
         .collect();
     assert_eq!(labels, ["HA", "SA 2", "CT 2"]);
+    // The synthetic status latches VisionStale on one sample; the next one clears it.
+    let marks: Vec<_> = fig.marks.iter().map(|m| m.kind.clone()).collect();
+    use cell_recorder::marks::MarkKind;
+    assert_eq!(
+        marks,
+        [MarkKind::FaultHalt("VisionStale".into()), MarkKind::Rearm]
+    );
     assert!(fig.t.len() > 200, "{}", fig.t.len());
     let data = std::fs::read(&png).unwrap();
     assert_eq!(&data[1..4], b"PNG");

@@ -493,6 +493,56 @@ impl ControllerStatus {
     }
 }
 
+/// What a change of the controller's halt latch means.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LatchEvent {
+    /// A fault halt latched (the reason's wire value; [`HaltReason::from_wire`] names it).
+    FaultHalt(u32),
+    /// The start-up latch: the controller waits for its first arming. Not a fault.
+    AwaitingRearm,
+    /// The controller is stopping at the end of a run. Not a fault.
+    Stopping,
+    /// The latch cleared; `after_fault` when it cleared a fault halt (a re-arm), not the
+    /// start-up latch.
+    Armed {
+        /// The latch it cleared was a fault halt.
+        after_fault: bool,
+    },
+}
+
+/// Follows the halt latch over controller/status samples, for every reader that reports
+/// fault halts and re-arms (the launcher's summary, `cell eval recording`, `cell plot`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LatchWatch {
+    latched: Option<u32>,
+}
+
+impl LatchWatch {
+    /// Takes the next status; returns what its latch change means, if it changed.
+    pub fn update(&mut self, s: &ControllerStatus) -> Option<LatchEvent> {
+        let latched = (s.halt_latched == 1).then_some(s.halt_reason);
+        if latched == self.latched {
+            return None;
+        }
+        let before = std::mem::replace(&mut self.latched, latched);
+        let fault =
+            |r: u32| r != HaltReason::AwaitingRearm as u32 && r != HaltReason::Terminated as u32;
+        Some(match latched {
+            Some(r) if r == HaltReason::Terminated as u32 => LatchEvent::Stopping,
+            Some(r) if r == HaltReason::AwaitingRearm as u32 => LatchEvent::AwaitingRearm,
+            Some(r) => LatchEvent::FaultHalt(r),
+            None => LatchEvent::Armed {
+                after_fault: before.is_some_and(fault),
+            },
+        })
+    }
+}
+
+/// The name of a halt reason's wire value (`?` for one this build does not know).
+pub fn halt_reason_name(wire: u32) -> String {
+    HaltReason::from_wire(wire).map_or("?".into(), |r| format!("{r:?}"))
+}
+
 /// Why the controller refused something it was given (controller/status `last_refusal`).
 /// A refusal never moves the arm: a refused re-arm keeps the latch, a refused target halts.
 #[repr(u32)]

@@ -1,13 +1,16 @@
 //! The PNG of `cell eval recording`: per true hole, when its screw went in, when vision saw it,
-//! and what vision got wrong, on one time axis.
+//! and what vision got wrong, on one time axis, with the run's fault halts, re-arms and
+//! touches marked as Fig. 3 marks them.
 
 use anyhow::{anyhow, Result};
+use cell_recorder::marks::{draw_marks, Mark};
 use cell_vision_eval::recording::{InsertionEvent, RecordingEval};
 use plotters::prelude::*;
 use std::path::Path;
 
-/// Draws `e` as a timeline to `path` (PNG).
-pub fn timeline(path: &Path, e: &RecordingEval) -> Result<()> {
+/// Draws `e` as a timeline to `path` (PNG), with `marks` timed from `t0_ns` (the first
+/// scored image's log time, where `e`'s times start).
+pub fn timeline(path: &Path, e: &RecordingEval, marks: &[Mark], t0_ns: u64) -> Result<()> {
     cell_recorder::plot::register_font();
     let all = || {
         e.true_insertions
@@ -16,8 +19,15 @@ pub fn timeline(path: &Path, e: &RecordingEval) -> Result<()> {
             .chain(&e.missed)
             .chain(&e.false_insertions)
     };
-    let t_max = all().map(|ev| ev.t_s).fold(1.0, f64::max) * 1.05;
-    let holes = all().map(|ev| ev.hole).max().unwrap_or(0) + 1;
+    let mark_s = marks
+        .iter()
+        .map(|m| m.log_time_ns.saturating_sub(t0_ns) as f64 * 1e-9);
+    let t_max = all().map(|ev| ev.t_s).chain(mark_s).fold(1.0, f64::max) * 1.05;
+    let touched = marks.iter().filter_map(|m| match m.kind {
+        cell_recorder::marks::MarkKind::Touch(hole) => Some(hole),
+        _ => None,
+    });
+    let holes = all().map(|ev| ev.hole).chain(touched).max().unwrap_or(0) + 1;
     let root = BitMapBackend::new(path, (1200, 140 + 40 * holes)).into_drawing_area();
     root.fill(&WHITE).map_err(|err| anyhow!("{err}"))?;
     let mut chart = ChartBuilder::on(&root)
@@ -64,6 +74,8 @@ pub fn timeline(path: &Path, e: &RecordingEval) -> Result<()> {
             .label(label)
             .legend(move |(x, y)| Circle::new((x, y), 6, style));
     }
+    let rows = (-0.5, holes as f64 - 0.5);
+    draw_marks(&mut chart, marks, t0_ns, rows, |hole| hole as f64, true).map_err(|e| anyhow!(e))?;
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperLeft)
@@ -98,7 +110,17 @@ mod tests {
         };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("vision.png");
-        timeline(&path, &e).unwrap();
+        let marks = [
+            Mark {
+                log_time_ns: 5_000_000_000,
+                kind: cell_recorder::marks::MarkKind::FaultHalt("VisionStale".into()),
+            },
+            Mark {
+                log_time_ns: 9_000_000_000,
+                kind: cell_recorder::marks::MarkKind::Touch(1),
+            },
+        ];
+        timeline(&path, &e, &marks, 0).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
     }

@@ -162,6 +162,9 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     let mut log: Option<RunLog> = None;
     let mut last_ns = 0;
     let quiet = &mut |_: String| {};
+    // Fault halts, re-arms and touches for the timeline, timed from the first scored image.
+    let mut marks = cell_recorder::marks::Marks::default();
+    let mut first_scored_ns = None;
     let summary = for_each_raw::<anyhow::Error>(&args.mcap, &|t| names.contains(&t), |raw| {
         // Every payload starts with its header.
         let header_bytes = &raw.data[..std::mem::size_of::<SampleHeader>()];
@@ -175,17 +178,20 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
             n if n == WORLD_TRUTH.spec.name => {
                 let w = decode::<WorldTruth>(&raw);
                 run.on_truth(&w, quiet);
+                marks.on_truth(raw.log_time, &w);
                 truth = Some(Box::new(w));
             }
             n if n == CONTROLLER_STATUS.spec.name => {
                 let status = decode::<ControllerStatus>(&raw);
                 run.on_status(&status, quiet);
+                marks.on_status(raw.log_time, &status);
                 tightened_mask = status.tightened_mask;
             }
             _ => {
                 let Some(truth) = truth.as_deref() else {
                     return Ok(()); // nothing to score against yet
                 };
+                first_scored_ns.get_or_insert(raw.log_time);
                 bytemuck::bytes_of_mut(image.as_mut()).copy_from_slice(raw.data);
                 score.image(raw.log_time, &image, tightened_mask, truth)?;
                 let frames = score.frames();
@@ -204,7 +210,8 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
         (HandCounts::of(&run, end_s), TouchOffsets::of(&run.touches))
     });
     if let Some(png) = &args.plot {
-        crate::recording_plot::timeline(png, &e)?;
+        let marks = marks.into_sorted();
+        crate::recording_plot::timeline(png, &e, &marks, first_scored_ns.unwrap_or(0))?;
         eprintln!("eval recording: timeline in {}", png.display());
     }
     if args.json {

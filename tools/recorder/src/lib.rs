@@ -8,6 +8,7 @@
 //! - [`foxglove`]: the Foxglove well-known JSON messages derived from the samples;
 //! - [`read`]: a checked streaming reader for the raw channels;
 //! - [`plot`]: `cell plot`, Fig. 3 (task error, joint velocities, HA/SA/CT bands);
+//! - [`marks`]: fault halts, re-arms and touches on a time axis, for Fig. 3 and timelines;
 //! - [`replay`]: `cell replay`, original timing through the stream table's publishers;
 //! - [`bench`]: `cell bench tap`, the 1 kHz loop's wake-up p99 with the tap off and on.
 //!
@@ -24,6 +25,7 @@ pub mod bench;
 pub mod channels;
 pub mod foxglove;
 pub mod layout;
+pub mod marks;
 pub mod plot;
 pub mod read;
 pub mod recorder;

@@ -1,9 +1,11 @@
 //! `cell plot`: the paper's Fig. 3 from a recording's controller/status raw channel: the six
 //! components of e = s - s* on top, the seven joint velocities below, over time, with bands
-//! for HA, SA and CT and the screw number (target hole + 1) on each SA/CT band. A recording of
+//! for HA, SA and CT and the screw number (target hole + 1) on each SA/CT band, and the run's
+//! fault halts (red, with their reason), re-arms (green) and touches (triangles). A recording of
 //! the simulated cell also gets a scatter of where the tool met each screw (world/truth's tool
 //! tip minus the hole centre in the flank plane, issue 20).
 
+use crate::marks::{draw_marks, Mark, MarkKind, Marks};
 use crate::read::{decode, for_each_raw, require_streams, RecordingReadError};
 use plotters::prelude::*;
 use shared_types::samples::{ControllerStatus, HoleEvent, HoleWatch, Mode, WorldTruth, JOINTS};
@@ -81,6 +83,10 @@ pub struct Figure3 {
     /// Each touch's hole and tool tip minus hole centre, base x and z [mm] (world/truth;
     /// empty for a real cell's recording).
     pub offsets_mm: Vec<(u32, [f64; 2])>,
+    /// Fault halts, re-arms and touches.
+    pub marks: Vec<Mark>,
+    /// Log time of the first status, t = 0 [ns].
+    pub t0_ns: u64,
 }
 
 impl Figure3 {
@@ -89,8 +95,10 @@ impl Figure3 {
         let mut fig = Figure3::default();
         let mut t0 = None;
         let mut current: Option<(Mode, i32, f64)> = None;
+        let mut marks = Marks::default();
         for (ns, s) in statuses {
             let t = (ns - *t0.get_or_insert(ns)) as f64 * 1e-9;
+            marks.on_status(ns, &s);
             fig.t.push(t);
             fig.e.push(s.task_error);
             fig.q_dot.push(s.q_dot);
@@ -103,7 +111,19 @@ impl Figure3 {
         }
         let end = fig.t.last().copied().unwrap_or(0.0);
         fig.close_band(current, end);
+        fig.marks = marks.into_sorted();
+        fig.t0_ns = t0.unwrap_or(0);
         fig
+    }
+
+    /// Adds the touches seen in world/truth samples (`(log_time_ns, truth)` in time order).
+    pub fn add_touches<'a>(&mut self, truths: impl IntoIterator<Item = &'a (u64, WorldTruth)>) {
+        let mut marks = Marks::default();
+        for (ns, w) in truths {
+            marks.on_truth(*ns, w);
+        }
+        self.marks.extend(marks.into_sorted());
+        self.marks.sort_by_key(|m| m.log_time_ns);
     }
 
     fn close_band(&mut self, band: Option<(Mode, i32, f64)>, end_s: f64) {
@@ -162,6 +182,7 @@ pub fn plot_figure3_sized(
     truths.sort_by_key(|(t, _)| *t);
     let mut fig = Figure3::from_statuses(statuses);
     fig.offsets_mm = touch_offsets_mm(truths.iter().map(|(_, w)| w));
+    fig.add_touches(&truths);
     draw(&fig, png_path, width, height).map_err(|reason| PlotError::Draw {
         path: png_path.into(),
         reason,
@@ -318,6 +339,15 @@ fn panel<DB: DrawingBackend>(
         .label_style(("sans-serif", 15))
         .draw()
         .map_err(err)?;
+    let touch_y = hi - (hi - lo) * 0.06;
+    draw_marks(
+        &mut chart,
+        &fig.marks,
+        fig.t0_ns,
+        (lo, hi),
+        |_| touch_y,
+        labels,
+    )?;
     // Decimate to about two points per pixel column; the shape survives, the file stays small.
     let step = (n / 4000).max(1);
     for (k, name) in names.iter().enumerate() {
@@ -444,11 +474,21 @@ fn offsets_panel<DB: DrawingBackend>(
 pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
     let fig = plot_figure3_sized(&args.mcap, &args.out, args.width, args.height)?;
     let bands: Vec<String> = fig.bands.iter().map(Figure3::label).collect();
+    let t = |m: &Mark| m.log_time_ns.saturating_sub(fig.t0_ns) as f64 * 1e-9;
+    let marks: Vec<serde_json::Value> = fig
+        .marks
+        .iter()
+        .map(|m| match &m.kind {
+            MarkKind::FaultHalt(reason) => serde_json::json!({"t_s": t(m), "fault_halt": reason}),
+            MarkKind::Rearm => serde_json::json!({"t_s": t(m), "rearm": true}),
+            MarkKind::Touch(hole) => serde_json::json!({"t_s": t(m), "touch": hole}),
+        })
+        .collect();
     println!(
         "{}",
         serde_json::json!({"event": "plot_written", "file": args.out.display().to_string(),
             "statuses": fig.t.len(), "seconds": fig.t.last().copied().unwrap_or(0.0), "bands": bands,
-            "offsets_mm": fig.offsets_mm})
+            "offsets_mm": fig.offsets_mm, "marks": marks})
     );
     Ok(0)
 }

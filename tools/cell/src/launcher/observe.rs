@@ -7,8 +7,8 @@ use cell_runtime::node::CellNode;
 use cell_runtime::ports::{Every, PortOpenError};
 use serde::Serialize;
 use shared_types::samples::{
-    contact, ControllerStatus, HaltReason, HoleEvent, HoleWatch, Mode, SupervisorMode,
-    TransitionReason, WorldTruth, LATENCY_BUCKETS,
+    contact, halt_reason_name, ControllerStatus, HoleEvent, HoleWatch, LatchEvent, LatchWatch,
+    Mode, SupervisorMode, TransitionReason, WorldTruth, LATENCY_BUCKETS,
 };
 use shared_types::streams;
 
@@ -99,7 +99,7 @@ pub struct RunLog {
     pub collisions: u64,
     /// Fault halts (latch rising edges, start-up latch excluded).
     pub fault_halts: Vec<FaultHalt>,
-    latched: Option<u32>,
+    latch: LatchWatch,
     /// The newest controller status.
     pub last_status: Option<ControllerStatus>,
     first_status: Option<(u64, u64)>,
@@ -158,7 +158,7 @@ impl RunLog {
             touches: Vec::new(),
             collisions: 0,
             fault_halts: Vec::new(),
-            latched: None,
+            latch: LatchWatch::default(),
             last_status: None,
             first_status: None,
             compute_ns: Vec::new(),
@@ -222,24 +222,20 @@ impl RunLog {
         self.first_status
             .get_or_insert((s.header.source_time_ns, s.ticks));
         self.compute_ns.push(s.compute_ns);
-        let latched = (s.halt_latched == 1).then_some(s.halt_reason);
-        if latched != self.latched {
-            let reason =
-                HaltReason::from_wire(s.halt_reason).map_or("?".into(), |r| format!("{r:?}"));
+        if let Some(event) = self.latch.update(s) {
             let t = self.t(s.header.source_time_ns);
-            match latched {
-                // The start-up latch and the stop at the end of a run are not faults.
-                Some(r) if r == HaltReason::Terminated as u32 => {
-                    say(format!("t={t:7.2}s controller stopping"))
-                }
-                Some(r) if r != HaltReason::AwaitingRearm as u32 => {
+            match event {
+                LatchEvent::Stopping => say(format!("t={t:7.2}s controller stopping")),
+                LatchEvent::FaultHalt(r) => {
+                    let reason = halt_reason_name(r);
                     say(format!("t={t:7.2}s FAULT HALT: {reason}"));
                     self.fault_halts.push(FaultHalt { t, reason });
                 }
-                Some(_) => say(format!("t={t:7.2}s controller waiting for re-arm")),
-                None => say(format!("t={t:7.2}s controller armed")),
+                LatchEvent::AwaitingRearm => {
+                    say(format!("t={t:7.2}s controller waiting for re-arm"))
+                }
+                LatchEvent::Armed { .. } => say(format!("t={t:7.2}s controller armed")),
             }
-            self.latched = latched;
         }
         self.last_status = Some(*s);
     }
