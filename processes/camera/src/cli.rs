@@ -43,4 +43,9 @@ pub struct Args {
     /// Frame rate of a file source [Hz].
     #[arg(long, default_value_t = 30.0)]
     pub rate: f64,
+    /// Fault injection for safety tests: on SIGUSR1 the camera becomes a stuck sensor. It
+    /// stays alive and keeps publishing, but every frame is the next one it captured, with
+    /// that frame's capture time and q.
+    #[arg(long)]
+    pub stuck_on_sigusr1: bool,
 }

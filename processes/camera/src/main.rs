@@ -7,7 +7,7 @@ use cell_runtime::clock::{now_ns, Clock, Ticker};
 use cell_runtime::{cli, node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
 use clap::Parser;
 use shared_types::config::ClockKind;
-use shared_types::samples::{encoding, IMAGE_HEIGHT, IMAGE_WIDTH};
+use shared_types::samples::{encoding, CameraImage, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::streams;
 use std::process::ExitCode;
 
@@ -34,6 +34,25 @@ fn open_source(
             Box::new(OpenCvCapture::open(input, args.resize)?)
         }
     })
+}
+
+/// The frame a stuck camera repeats (`--stuck-on-sigusr1`), with its capture time.
+#[derive(Default)]
+struct StuckFrame {
+    frame: Option<Box<CameraImage>>,
+    capture_ns: u64,
+}
+
+impl StuckFrame {
+    fn hold(&mut self, image: &CameraImage, capture_ns: u64) {
+        tracing::warn!(
+            "SIGUSR1: stuck sensor from now on: repeating the frame captured at {capture_ns} ns"
+        );
+        let mut copy: Box<CameraImage> = bytemuck::zeroed_box();
+        // Byte copies: a 786 KB frame never passes through the stack (NOTES section 4).
+        bytemuck::bytes_of_mut(copy.as_mut()).copy_from_slice(bytemuck::bytes_of(image));
+        (self.frame, self.capture_ns) = (Some(copy), capture_ns);
+    }
 }
 
 fn main() -> ExitCode {
@@ -76,6 +95,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         true => (config.sim.camera_latency_ms * 1e6).round() as u64,
         false => 0,
     };
+    let stuck_signal = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    if args.stuck_on_sigusr1 {
+        signal_hook::flag::register(signal_hook::consts::SIGUSR1, stuck_signal.clone())?;
+    }
+    let mut stuck = StuckFrame::default();
     let mut timer = source.paced_by_caller().then(|| Ticker::new(period));
     let (mut counters, mut warn) = (FrameCounters::default(), RateLimit::new(1_000_000_000));
     notify::announce_ready(serde_json::json!({"source": format!("{:?}", args.source)}));
@@ -86,6 +110,15 @@ fn run(args: Args) -> anyhow::Result<()> {
         let Some(capture_ns) = source.grab(&now_ns)? else {
             break;
         };
+        if let Some(frame) = &stuck.frame {
+            let sent = images.publish(stuck.capture_ns, |image| {
+                bytemuck::bytes_of_mut(image).copy_from_slice(bytemuck::bytes_of(frame.as_ref()))
+            });
+            if let Err(e) = sent {
+                tracing::warn!("camera/image not sent: {e}");
+            }
+            continue;
+        }
         let now = now_ns();
         let freshness = state.poll(now);
         let truth_sample = truth.as_mut().and_then(|t| {
@@ -122,6 +155,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                 (IMAGE_WIDTH as u32, IMAGE_HEIGHT as u32, IMAGE_WIDTH as u32);
             image.encoding = encoding::MONO8;
             source.write(&mut image.pixels);
+            if stuck_signal.load(std::sync::atomic::Ordering::Relaxed) {
+                stuck.hold(image, capture_ns);
+            }
         });
         match sent {
             Ok(_) => counters.published += 1,
