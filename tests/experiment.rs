@@ -4,7 +4,8 @@
 //! every axis offset at or under 2 mm. Issue 17: the run leaves nothing in /dev/shm, and the
 //! cell serves screws the camera never saw go in (screws_in_place.toml). Issue 19: screws put
 //! in while the arm tightens another are found by the supervisor's look-over
-//! (noisy_kinect_fast.toml).
+//! (noisy_kinect_fast.toml). Issue 13: every topic and message path that the shipped Foxglove
+//! layout names exists in the experiment's recording.
 
 use cell_integration::{bin, run_scenario, shipped_config, shipped_scenario, Isolation};
 use shared_types::scenario::Scenario;
@@ -71,6 +72,108 @@ fn three_screws_are_touched_without_collision() {
     );
     // A one-shot run removes its own shared memory when it ends.
     assert_eq!(iso.shm_files(), Vec::<String>::new(), "left in /dev/shm");
+    layout_names_only_what_the_recording_holds(&iso.dir.path().join("out/cell.mcap"));
+}
+
+/// Every string of the layout that starts with `/` is a topic, or a topic and a message path
+/// (`/topic.field[i]`); every key of a `topics` object is a topic.
+fn layout_references(v: &serde_json::Value, out: &mut Vec<String>) {
+    match v {
+        serde_json::Value::String(s) if s.starts_with('/') => out.push(s.clone()),
+        serde_json::Value::Array(items) => items.iter().for_each(|i| layout_references(i, out)),
+        serde_json::Value::Object(map) => {
+            for (key, value) in map {
+                if key == "topics" {
+                    out.extend(
+                        value
+                            .as_object()
+                            .into_iter()
+                            .flat_map(|t| t.keys().cloned()),
+                    );
+                }
+                layout_references(value, out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Follows `field[i].sub` into a message, if every step exists.
+fn follow<'a>(message: &'a serde_json::Value, path: &str) -> Option<&'a serde_json::Value> {
+    path.split('.').try_fold(message, |v, step| {
+        let (name, index) = match step.split_once('[') {
+            Some((name, rest)) => (
+                name,
+                Some(rest.trim_end_matches(']').parse::<usize>().ok()?),
+            ),
+            None => (step, None),
+        };
+        let field = v.get(name)?;
+        match index {
+            Some(i) => field.get(i),
+            None => Some(field),
+        }
+    })
+}
+
+#[test]
+fn the_layout_check_follows_fields_and_indices_and_misses_what_is_not_there() {
+    let message = serde_json::json!({"q_dot": [0.1, 0.2], "mode": "HA", "pose": {"x": 1.0}});
+    assert_eq!(follow(&message, "q_dot[1]"), Some(&serde_json::json!(0.2)));
+    assert_eq!(follow(&message, "pose.x"), Some(&serde_json::json!(1.0)));
+    assert_eq!(follow(&message, "q_dot[2]"), None);
+    assert_eq!(follow(&message, "halt_reason"), None);
+    let mut refs = Vec::new();
+    layout_references(
+        &serde_json::json!({"A!1": {"topics": {"/t": {}}, "paths": [{"value": "/u.mode"}]}}),
+        &mut refs,
+    );
+    refs.sort();
+    assert_eq!(refs, ["/t", "/u.mode"]);
+}
+
+fn layout_names_only_what_the_recording_holds(mcap_path: &std::path::Path) {
+    let layout_path = cell_integration::workspace().join("deploy/foxglove/robotcell-layout.json");
+    let layout: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&layout_path).unwrap()).unwrap();
+    let mut references = Vec::new();
+    layout_references(&layout["configById"], &mut references);
+    assert!(references.len() >= 15, "{references:?}");
+    // The first JSON message of every channel (raw channels: their topic only).
+    let bytes = std::fs::read(mcap_path).unwrap();
+    let mut first: std::collections::BTreeMap<String, Option<serde_json::Value>> =
+        Default::default();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if first.get(&m.channel.topic).is_some_and(Option::is_some) {
+            continue;
+        }
+        let value = (m.channel.message_encoding == "json")
+            .then(|| serde_json::from_slice(&m.data).unwrap());
+        first.insert(m.channel.topic.clone(), value);
+    }
+    for reference in &references {
+        let (topic, path) = match reference.split_once('.') {
+            Some((topic, path)) => (topic, Some(path)),
+            None => (reference.as_str(), None),
+        };
+        let message = first
+            .get(topic)
+            .unwrap_or_else(|| panic!("{reference}: no channel {topic} in the recording"));
+        if let Some(path) = path {
+            let message = message
+                .as_ref()
+                .unwrap_or_else(|| panic!("{topic} is not JSON"));
+            assert!(
+                follow(message, path).is_some(),
+                "{reference}: {topic} has no {path}: {message}"
+            );
+        }
+    }
+    println!(
+        "the Foxglove layout's {} references are all in the recording",
+        references.len()
+    );
 }
 
 /// Issue 17: hole 6 holds a screw before the start, and hole 4 gets one while the arm works at

@@ -40,6 +40,7 @@ fn options(out: &Path) -> TapOptions {
             b_t_k: cal.kinect_in_base.to_pose(),
             transforms_hz: 50.0,
             image_hz: 10.0,
+            controller_hz: 100.0,
         },
         poll_period: Duration::from_millis(5),
         progress: None,

@@ -7,7 +7,9 @@ Needs: pip install mcap   (pulls zstandard and lz4 for compressed chunks)
 Checks, per file: every CRC (chunks, data section, summary) via make_reader(validate_crcs=True)
 and a full iteration; every raw channel (message encoding robotcell.raw) has a layout schema
 whose size equals each message's length and whose fields tile the payload; every Foxglove
-channel has a well-known schema name and JSON messages; the robotcell.tap.counts metadata
+channel has a well-known schema name and JSON messages; a channel of ours in JSON
+(robotcell.Controller) has its JSON Schema, and every message holds the keys it requires; the
+robotcell.tap.counts metadata
 agrees with the raw message counts. Exits 1 naming the file and the fault, else prints a summary.
 """
 import json
@@ -18,6 +20,8 @@ from mcap.reader import make_reader
 
 FOXGLOVE = {"foxglove.CompressedImage", "foxglove.RawImage", "foxglove.FrameTransforms",
             "foxglove.JointStates", "foxglove.Log", "foxglove.SceneUpdate"}
+# JSON channels of ours, for Foxglove panels that plot fields (deploy/foxglove/).
+OURS = {"robotcell.Controller"}
 
 
 def check_layout(topic, layout):
@@ -44,8 +48,8 @@ def validate(path):
             schema = summary.schemas.get(ch.schema_id)
             if ch.message_encoding == "robotcell.raw":
                 check_layout(ch.topic, json.loads(schema.data))
-            elif ch.message_encoding == "json" and schema.name not in FOXGLOVE:
-                raise ValueError(f"{ch.topic}: schema {schema.name} is not a Foxglove well-known one")
+            elif ch.message_encoding == "json" and schema.name not in FOXGLOVE | OURS:
+                raise ValueError(f"{ch.topic}: schema {schema.name} is neither a Foxglove well-known one nor ours")
         for schema, channel, message in reader.iter_messages():
             counts[channel.topic] += 1
             if channel.message_encoding == "robotcell.raw":
@@ -53,7 +57,11 @@ def validate(path):
                 if len(message.data) != size:
                     raise ValueError(f"{channel.topic}: {len(message.data)} bytes, schema says {size}")
             else:
-                json.loads(message.data)
+                value = json.loads(message.data)
+                if schema.name in OURS:
+                    missing = set(json.loads(schema.data)["required"]) - set(value)
+                    if missing:
+                        raise ValueError(f"{channel.topic}: a message lacks {sorted(missing)}")
         tap = {}
         for meta in reader.iter_metadata():
             if meta.name == "robotcell.tap.counts":

@@ -25,17 +25,21 @@ pub enum FoxgloveTopic {
     Skeleton,
     /// The vision hole table as `foxglove.SceneUpdate`.
     Screws,
+    /// controller/status's mode, latch, e and q_dot as `robotcell.Controller`, for the Plot
+    /// and State Transitions panels.
+    Controller,
 }
 
 impl FoxgloveTopic {
     /// Every topic.
-    pub const ALL: [FoxgloveTopic; 6] = [
+    pub const ALL: [FoxgloveTopic; 7] = [
         FoxgloveTopic::Camera,
         FoxgloveTopic::Transforms,
         FoxgloveTopic::Joints,
         FoxgloveTopic::Log,
         FoxgloveTopic::Skeleton,
         FoxgloveTopic::Screws,
+        FoxgloveTopic::Controller,
     ];
 
     /// The MCAP topic.
@@ -47,6 +51,7 @@ impl FoxgloveTopic {
             FoxgloveTopic::Log => "/foxglove/log",
             FoxgloveTopic::Skeleton => "/foxglove/skeleton",
             FoxgloveTopic::Screws => "/foxglove/screws",
+            FoxgloveTopic::Controller => "/robotcell/controller",
         }
     }
 
@@ -58,10 +63,12 @@ impl FoxgloveTopic {
             FoxgloveTopic::Joints => "foxglove.JointStates",
             FoxgloveTopic::Log => "foxglove.Log",
             FoxgloveTopic::Skeleton | FoxgloveTopic::Screws => "foxglove.SceneUpdate",
+            FoxgloveTopic::Controller => "robotcell.Controller",
         }
     }
 
-    /// The official JSON Schema (a copy of foxglove-schemas/jsonschema in this crate).
+    /// The official JSON Schema (a copy of foxglove-schemas/jsonschema in this crate), or
+    /// ours for `robotcell.Controller`.
     pub fn schema(self) -> &'static str {
         match self {
             FoxgloveTopic::Camera => include_str!("../schemas/CompressedImage.json"),
@@ -71,6 +78,7 @@ impl FoxgloveTopic {
             FoxgloveTopic::Skeleton | FoxgloveTopic::Screws => {
                 include_str!("../schemas/SceneUpdate.json")
             }
+            FoxgloveTopic::Controller => include_str!("../schemas/Controller.json"),
         }
     }
 }
@@ -180,6 +188,19 @@ pub fn log(stamp: u64, level: LogLevel, name: &str, message: &str) -> Value {
         "name": name,
         "file": "",
         "line": 0,
+    })
+}
+
+/// `robotcell.Controller` of one controller/status sample.
+pub fn controller(stamp: u64, s: &ControllerStatus) -> Value {
+    json!({
+        "timestamp": time(stamp),
+        "mode": Mode::from_wire(s.mode).map_or("?", Mode::short_name),
+        "halt_reason": halt_reason_name(s.halt_reason),
+        "target_hole": s.target_hole,
+        "task_error": s.task_error,
+        "q_dot": s.q_dot,
+        "ct_progress": s.ct_progress,
     })
 }
 

@@ -68,6 +68,8 @@ pub struct FoxgloveSettings {
     pub transforms_hz: f64,
     /// Rate of PNG camera frames [Hz]; the raw channel keeps every frame.
     pub image_hz: f64,
+    /// Rate of `robotcell.Controller` messages, taken from controller/status [Hz].
+    pub controller_hz: f64,
 }
 
 /// Turns raw samples into Foxglove messages, at the configured rates.
@@ -76,6 +78,7 @@ pub struct Deriver {
     settings: FoxgloveSettings,
     last_transforms: Option<u64>,
     last_image: Option<u64>,
+    last_controller: Option<u64>,
     last_transition: Option<u64>,
     last_halt: Option<(u32, u32)>,
     png: Vec<u8>,
@@ -104,6 +107,7 @@ impl Deriver {
             settings,
             last_transforms: None,
             last_image: None,
+            last_controller: None,
             last_transition: None,
             last_halt: None,
             png: Vec::with_capacity(IMAGE_BYTES),
@@ -162,7 +166,18 @@ impl Deriver {
     }
 
     fn status(&mut self, s: &ControllerStatus, stamp: u64) {
+        // Every latch change is plotted, whatever the rate.
         let halt = (s.halt_latched, s.halt_reason);
+        if self.settings.enabled
+            && (self.last_halt != Some(halt)
+                || due(
+                    &mut self.last_controller,
+                    stamp,
+                    self.settings.controller_hz,
+                ))
+        {
+            self.push(FoxgloveTopic::Controller, foxglove::controller(stamp, s));
+        }
         if self.last_halt != Some(halt) {
             let first = self.last_halt.is_none();
             self.last_halt = Some(halt);

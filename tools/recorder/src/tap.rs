@@ -44,6 +44,10 @@ pub struct TapArgs {
     /// Rate of the Foxglove transforms and joint states [Hz].
     #[arg(long, default_value_t = 50.0, value_name = "HZ")]
     pub transforms_hz: f64,
+    /// Rate of the Foxglove controller channel (mode, latch, e, q_dot) [Hz]; every latch
+    /// change is written whatever the rate.
+    #[arg(long, default_value_t = 100.0, value_name = "HZ")]
+    pub controller_hz: f64,
     /// Run under SCHED_IDLE instead of nice 10 SCHED_OTHER (drops more on a busy machine).
     #[arg(long)]
     pub idle: bool,
@@ -196,6 +200,7 @@ impl TapOptions {
                 b_t_k: cal.kinect_in_base.to_pose(),
                 transforms_hz: positive("--transforms-hz", args.transforms_hz)?,
                 image_hz: positive("--image-hz", args.image_hz)?,
+                controller_hz: positive("--controller-hz", args.controller_hz)?,
             },
             poll_period: POLL_PERIOD,
             progress: (args.progress_s > 0.0).then(|| Duration::from_secs_f64(args.progress_s)),
