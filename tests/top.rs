@@ -4,6 +4,8 @@
 //!   the camera is killed, camera/image's publisher is dead and vision/screws over budget.
 //! - The terminal UI, driven in tmux: started before the cell it says it is waiting, picks
 //!   the cell up, shows the stream table and the mode, and `q` exits 0.
+//! - With `--allow-rearm`, `r` then `y` re-arms a cell latched by a camera kill in SA once the
+//!   launcher has restarted the camera, as `cell rearm` does.
 
 use cell_integration::{bin, shipped_config, start_scenario, started_pid, Isolation, Proc};
 use serde_json::Value;
@@ -127,6 +129,25 @@ struct Tmux {
 }
 
 impl Tmux {
+    /// A server of the test's own running `command` in a detached 140x45 session `top`.
+    fn start(iso: &Isolation, command: &str) -> Tmux {
+        let tmux = Tmux {
+            socket: iso.dir.path().join("tmux.sock"),
+        };
+        tmux.run(&[
+            "new-session",
+            "-d",
+            "-s",
+            "top",
+            "-x",
+            "140",
+            "-y",
+            "45",
+            command,
+        ]);
+        tmux
+    }
+
     fn run(&self, args: &[&str]) -> String {
         let out = Command::new("tmux")
             .arg("-S")
@@ -174,30 +195,7 @@ fn the_terminal_ui_waits_for_the_cell_shows_it_and_quits_on_q() {
     let iso = Isolation::new("top_tmux");
     let config = shipped_config();
     let exit_file = iso.dir.path().join("top.exit");
-    let mut top = vec![bin("cell").display().to_string(), "top".into()];
-    top.extend(iso.cell_args(&config));
-    let command = format!(
-        "{}; echo $? > {}",
-        top.iter()
-            .map(|a| format!("'{a}'"))
-            .collect::<Vec<_>>()
-            .join(" "),
-        exit_file.display()
-    );
-    let tmux = Tmux {
-        socket: iso.dir.path().join("tmux.sock"),
-    };
-    tmux.run(&[
-        "new-session",
-        "-d",
-        "-s",
-        "top",
-        "-x",
-        "140",
-        "-y",
-        "45",
-        &command,
-    ]);
+    let tmux = Tmux::start(&iso, &top_command(&iso, &config, &[], &exit_file));
     let waiting = tmux.wait_for_pane(&["waiting for the cell"], Duration::from_secs(30));
     assert!(waiting.contains(&iso.prefix), "{waiting}");
 
@@ -237,4 +235,69 @@ fn the_terminal_ui_waits_for_the_cell_shows_it_and_quits_on_q() {
     };
     assert_eq!(code.trim(), "0", "cell top's exit status");
     drop(cell);
+}
+
+/// `cell top ARGS` as one shell command line for tmux, writing its exit status to `exit_file`.
+fn top_command(iso: &Isolation, config: &Path, extra: &[&str], exit_file: &Path) -> String {
+    let mut top = vec![bin("cell").display().to_string(), "top".into()];
+    top.extend(iso.cell_args(config));
+    top.extend(extra.iter().map(|s| s.to_string()));
+    format!(
+        "{}; echo $? > {}",
+        top.iter()
+            .map(|a| format!("'{a}'"))
+            .collect::<Vec<_>>()
+            .join(" "),
+        exit_file.display()
+    )
+}
+
+#[test]
+fn r_then_y_rearms_a_latched_cell_once_its_inputs_are_healthy() {
+    let iso = Isolation::new("top_rearm");
+    let config = shipped_config();
+    let (mut cell, camera) = start_paced_cell(&iso, &config);
+    let exit_file = iso.dir.path().join("top.exit");
+    let command = top_command(&iso, &config, &["--allow-rearm"], &exit_file);
+    let tmux = Tmux::start(&iso, &command);
+    cell.wait_for(Duration::from_secs(60), "SA", |l| {
+        l.contains(" -> SA").then_some(())
+    });
+    // SAFETY: the camera is a child of our child, started for this test.
+    unsafe { libc::kill(camera, libc::SIGKILL) };
+    cell.wait_for(Duration::from_secs(60), "the halt", |l| {
+        l.contains("FAULT HALT: VisionStale").then_some(())
+    });
+    cell.wait_for(Duration::from_secs(60), "the camera's restart", |l| {
+        started_pid(l).filter(|(n, p)| n == "camera" && *p != camera)
+    });
+    tmux.wait_for_pane(
+        &["FAULT HALT LATCHED: VisionStale"],
+        Duration::from_secs(30),
+    );
+    // The restarted camera's images reach vision again before the operator re-arms.
+    std::thread::sleep(Duration::from_secs(2));
+    tmux.run(&["send-keys", "-t", "top", "r"]);
+    let prompt = tmux.wait_for_pane(&["re-arm, clearing VisionStale?"], Duration::from_secs(10));
+    println!("{prompt}");
+    // The camera is back: no input of the controller is unhealthy.
+    assert!(prompt.contains("every input is healthy"), "{prompt}");
+    tmux.run(&["send-keys", "-t", "top", "y"]);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let pane = tmux.pane();
+        if pane.contains("re-armed: the latch is clear") {
+            assert!(pane.contains("no halt latched"), "{pane}");
+            break;
+        }
+        assert!(!pane.contains("re-arm refused"), "{pane}");
+        assert!(Instant::now() < deadline, "no re-arm:\n{pane}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    cell.wait_for(
+        Duration::from_secs(10),
+        "the launcher sees the arming",
+        |l| l.contains("controller armed").then_some(()),
+    );
+    tmux.run(&["send-keys", "-t", "top", "q"]);
 }

@@ -330,14 +330,22 @@ impl Snapshot {
         }
     }
 
-    /// The controller's inputs that are unhealthy now, each with why: what a re-arm would be
-    /// refused for (the controller decides; this only warns).
+    /// The controller's inputs that are unhealthy now, each with why: those whose staleness
+    /// halts the controller always, or in the mode the supervisor asks for. A re-arm would be
+    /// refused for them (the controller decides; this only warns).
     pub fn unhealthy_inputs(&self) -> Vec<String> {
+        use shared_types::streams::Criticality;
+        let asked = self.supervisor.as_ref().map(|s| s.mode.as_str());
         self.streams
             .iter()
             .filter(|s| {
-                shared_types::streams::find(s.name)
-                    .is_some_and(|spec| spec.readers.contains(&"controller"))
+                shared_types::streams::find(s.name).is_some_and(|spec| match spec.criticality {
+                    Criticality::Critical => true,
+                    Criticality::WhileIn(modes) => {
+                        modes.iter().any(|m| Some(m.short_name()) == asked)
+                    }
+                    Criticality::Informational => false,
+                })
             })
             .filter_map(StreamRow::unhealthy)
             .collect()
@@ -433,25 +441,36 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn unhealthy_inputs_name_the_controller_inputs_that_are_stale_or_dead() {
+    fn unhealthy_inputs_name_the_inputs_that_halt_in_the_asked_mode_and_are_stale_or_dead() {
         let mut snap = Snapshot::waiting("/tmp/iox/", "rc_");
         snap.streams = vec![
             row("robot/state", "world_sim", 1000.0),
             row("kinect/skeleton", "kinect", 30.0),
             row("vision/screws", "screw_vision", 30.0),
             row("camera/image", "camera", 0.0),
+            row("operator/rearm", "cell rearm", 0.0),
         ];
+        snap.supervisor = Some(SupervisorView {
+            mode: "SA".into(),
+            reason: "ScrewSeen".into(),
+            transitions: 2,
+            mode_for_s: 1.0,
+        });
         assert!(snap.unhealthy_inputs().is_empty());
-        snap.streams[1].age_ms = 450.0;
-        snap.streams[1].level = AgeLevel::Over;
+        snap.streams[0].age_ms = 45.0;
+        snap.streams[0].level = AgeLevel::Over;
+        // The skeleton halts only in HA; the supervisor asks for SA.
+        snap.streams[1].publisher_alive = Some(false);
         snap.streams[2].publisher_alive = Some(false);
-        // The camera is no controller input.
+        // The camera is no controller input; a re-arm request is old between requests.
         snap.streams[3].publisher_alive = Some(false);
+        snap.streams[4].age_ms = 7600.0;
+        snap.streams[4].level = AgeLevel::Over;
         let unhealthy = snap.unhealthy_inputs();
         assert_eq!(
             unhealthy,
             vec![
-                "kinect/skeleton: 450 ms old (budget 200 ms)".to_string(),
+                "robot/state: 45 ms old (budget 40 ms)".to_string(),
                 "vision/screws: screw_vision is dead".to_string()
             ]
         );

@@ -530,6 +530,7 @@ mod tests {
         let c = snap.controller.as_mut().unwrap();
         c.halt_latched = Some("VisionStale".into());
         c.mode = "Halt".into();
+        snap.supervisor.as_mut().unwrap().mode = "SA".into();
         let vision = snap
             .streams
             .iter_mut()
