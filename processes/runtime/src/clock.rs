@@ -49,6 +49,16 @@ pub fn observe_sim(ipc: &IpcSettings) -> Result<SimClock, SimClockError> {
     Ok(clock)
 }
 
+/// The simulated clock of a cell that runs under `ipc`: its segment exists and its owner is
+/// alive, or the launcher has created it and world_sim has not taken it yet. Opens nothing
+/// that is not there.
+pub fn running_sim_clock(ipc: &IpcSettings) -> Option<SimClock> {
+    std::fs::metadata(crate::sim_clock::segment_path(ipc)).ok()?;
+    SimClock::open_or_create(ipc)
+        .ok()
+        .filter(|c| !c.owner_gone())
+}
+
 /// For a tool that publishes into or watches a running cell (`cell rearm`, `cell top`): the
 /// clock asked for, or when none was, the cell's simulated clock if one runs under `ipc` (its
 /// owner is alive, or the launcher has created it and world_sim has not taken it yet), else
@@ -57,13 +67,9 @@ pub fn follow_cell(
     asked: Option<ClockKind>,
     ipc: &IpcSettings,
 ) -> Result<ClockKind, SimClockError> {
-    let running = || {
-        std::fs::metadata(crate::sim_clock::segment_path(ipc)).is_ok()
-            && SimClock::open_or_create(ipc).is_ok_and(|c| !c.owner_gone())
-    };
     let kind = match asked {
         Some(kind) => kind,
-        None if running() => ClockKind::Sim,
+        None if running_sim_clock(ipc).is_some() => ClockKind::Sim,
         None => ClockKind::Realtime,
     };
     if kind == ClockKind::Sim {

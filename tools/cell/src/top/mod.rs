@@ -9,11 +9,10 @@ mod watch;
 
 use anyhow::{Context, Result};
 use cell_runtime::cli::CellArgs;
-use cell_runtime::clock::{follow_cell, monotonic_ns, now_ns};
+use cell_runtime::clock::{follow_cell, monotonic_ns, now_ns, running_sim_clock};
 use cell_runtime::liveness::Liveness;
 use cell_runtime::node::IpcSettings;
 use cell_runtime::signals::Shutdown;
-use cell_runtime::sim_clock::SimClock;
 use model::Snapshot;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use shared_types::config::CellConfig;
@@ -237,9 +236,7 @@ impl UiState {
 /// A simulated clock with a live owner other than the one this process follows.
 fn new_sim_cell(ipc: &IpcSettings) -> bool {
     let followed = cell_runtime::clock::simulated().map(|c| c.owner_pid());
-    std::fs::metadata(cell_runtime::sim_clock::segment_path(ipc)).is_ok()
-        && SimClock::open_or_create(ipc)
-            .is_ok_and(|c| c.owner_pid() != 0 && !c.owner_gone() && Some(c.owner_pid()) != followed)
+    running_sim_clock(ipc).is_some_and(|c| c.owner_pid() != 0 && Some(c.owner_pid()) != followed)
 }
 
 /// Runs this command again in this process, to follow a new simulated clock.
