@@ -6,6 +6,7 @@
 use bytemuck::Zeroable;
 use cell_integration::{workspace, Isolation};
 use cell_recorder::foxglove::FoxgloveTopic;
+use cell_recorder::read::{for_each_raw, RecordingReadError};
 use cell_recorder::recorder::{COUNTS_METADATA, LAYOUT_SCHEMA_ENCODING, RAW_ENCODING};
 use cell_recorder::tap::{record, select_streams, TapOptions, TapSummary};
 use cell_runtime::clock::monotonic_ns;
@@ -29,7 +30,8 @@ fn config() -> CellConfig {
 fn options(out: &Path) -> TapOptions {
     let cal = config().calibration;
     TapOptions {
-        out: out.to_path_buf(),
+        out: Some(out.to_path_buf()),
+        blackbox: None,
         streams: select_streams(None).unwrap(),
         duration: None,
         zstd_level: Some(1),
@@ -39,7 +41,8 @@ fn options(out: &Path) -> TapOptions {
             e_t_c: cal.camera_in_flange.to_pose(),
             b_t_k: cal.kinect_in_base.to_pose(),
             transforms_hz: 50.0,
-            image_hz: 10.0,
+            jpeg_quality: 75,
+            raw_images: true,
             controller_hz: 100.0,
         },
         poll_period: Duration::from_millis(5),
@@ -153,8 +156,11 @@ fn frame(i: usize) -> Box<CameraImage> {
     f.height = IMAGE_HEIGHT as u32;
     f.encoding = encoding::MONO8;
     f.stride = IMAGE_WIDTH as u32;
+    f.q_at_capture = [0.01 * i as f64, 0.5, -0.25, -1.2, 0.0, 0.8, 1e-9 * i as f64];
+    // Smooth, so that JPEG keeps it close; moving with i, so frames differ.
     for (k, p) in f.pixels.iter_mut().enumerate() {
-        *p = (k % 251) as u8 ^ i as u8;
+        let (x, y) = (k % IMAGE_WIDTH, k / IMAGE_WIDTH);
+        *p = (40 + (x / 8 + y / 6 + 3 * i) % 160) as u8;
     }
     f
 }
@@ -248,8 +254,14 @@ fn publish_run(ipc: &IpcSettings) -> Sent {
 }
 
 fn record_synthetic(iso: &Isolation, out: &Path) -> (Sent, TapSummary) {
+    record_synthetic_with(iso, out, true)
+}
+
+fn record_synthetic_with(iso: &Isolation, out: &Path, raw_images: bool) -> (Sent, TapSummary) {
     let ipc = IpcSettings::new(&iso.root, &iso.prefix).unwrap();
-    let tap = Tap::start(&ipc, options(out));
+    let mut options = options(out);
+    options.foxglove.raw_images = raw_images;
+    let tap = Tap::start(&ipc, options);
     let sent = publish_run(&ipc);
     // Let the tap take the last samples before it stops.
     std::thread::sleep(Duration::from_millis(100));
@@ -369,6 +381,70 @@ fn a_synthetic_run_round_trips_through_mcap() {
             assert_eq!(&by_seq[seq], &body, "{name} sequence {seq}");
         }
     }
+}
+
+/// Issue 13: by default the camera frames are kept only as JPEG, and the reader gives them
+/// back as camera/image: every frame taken, header and joints exact, pixels within JPEG's error.
+#[test]
+fn a_jpeg_only_recording_gives_back_every_camera_frame() {
+    let iso = Isolation::new("rec_jpeg");
+    let out = iso.dir.path().join("jpeg.mcap");
+    let (sent, tap) = record_synthetic_with(&iso, &out, false);
+    let bytes = std::fs::read(&out).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let topics: Vec<&str> = summary
+        .channels
+        .values()
+        .map(|c| c.topic.as_str())
+        .collect();
+    assert!(
+        !topics.contains(&"camera/image"),
+        "raw frames recorded: {topics:?}"
+    );
+    let camera = summary
+        .channels
+        .values()
+        .find(|c| c.topic == FoxgloveTopic::Camera.topic())
+        .unwrap();
+    assert_eq!(camera.metadata["format"], "jpeg");
+    assert_eq!(camera.metadata["jpeg_quality"], "75");
+    assert_eq!(camera.metadata["raw_frames"], "none");
+
+    let camera_counts = tap
+        .counts
+        .iter()
+        .find(|(n, _)| *n == "camera/image")
+        .unwrap()
+        .1;
+    let by_seq: BTreeMap<u64, &Vec<u8>> =
+        sent["camera/image"].iter().map(|(s, b)| (*s, b)).collect();
+    let mut frames = 0u64;
+    let fields = core::mem::offset_of!(CameraImage, pixels) - HEADER;
+    let read = for_each_raw::<RecordingReadError>(&out, &|t| t == "camera/image", |raw| {
+        let mut f: Box<CameraImage> = bytemuck::zeroed_box();
+        bytemuck::bytes_of_mut(f.as_mut()).copy_from_slice(raw.data);
+        assert_eq!(raw.log_time, f.header.publish_time_ns);
+        assert_eq!(raw.publish_time, f.header.source_time_ns);
+        let published = by_seq[&f.header.sequence];
+        // Joints and size fields exact; pixels close.
+        assert_eq!(&raw.data[HEADER..HEADER + fields], &published[..fields]);
+        let error: u64 = f
+            .pixels
+            .iter()
+            .zip(&published[fields..])
+            .map(|(a, b)| u64::from(a.abs_diff(*b)))
+            .sum();
+        let mean = error as f64 / IMAGE_BYTES as f64;
+        assert!(mean < 2.0, "frame {}: mean error {mean}", f.header.sequence);
+        frames += 1;
+        Ok(())
+    })
+    .unwrap();
+    assert!(frames >= 8, "{frames} frames");
+    assert_eq!(frames, camera_counts.received);
+    assert_eq!(read.messages["camera/image"], frames);
+    // Ten 786 KB frames in well under a tenth of their raw size, with everything else.
+    assert!(bytes.len() < 10 * IMAGE_BYTES / 10, "{} bytes", bytes.len());
 }
 
 #[test]

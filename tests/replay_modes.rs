@@ -4,6 +4,8 @@
 //! Both cells run on simulated time; the replayed one is paced to the wall (`--pace
 //! realtime`), as the replay is.
 //!
+//! Issue 13: the recording it replays holds the camera as JPEG only (`cell run`'s default).
+//!
 //! Issue 18, path 6: that cell was started for replay (`controller.accept_replayed_input`).
 //! The same replay into a cell that was not latches `ReplayedInput` and never leaves Halt.
 
@@ -86,6 +88,19 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     );
     let original = summary(&a);
     let duration = original["duration_s"].as_f64().unwrap();
+    // Issue 13: the replay works from what `cell run` keeps by default, JPEG frames only.
+    let bytes = std::fs::read(a.join("cell.mcap")).unwrap();
+    let channels = mcap::Summary::read(&bytes).unwrap().unwrap().channels;
+    let camera: Vec<(&str, &str)> = channels
+        .values()
+        .filter(|c| c.topic.contains("camera"))
+        .map(|c| {
+            let format = c.metadata.get("format").map_or("raw", String::as_str);
+            (c.topic.as_str(), format)
+        })
+        .collect();
+    assert_eq!(camera, [("/foxglove/camera", "jpeg")], "camera channels");
+    drop(bytes);
 
     let replayed = Isolation::new("rep");
     let b = replayed.dir.path().join("b");

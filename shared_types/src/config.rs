@@ -693,6 +693,58 @@ pub struct CellConfig {
     /// `[sim]`: the simulated clock and the modelled latencies of the simulated cell.
     #[serde(default)]
     pub sim: SimConfig,
+    /// `[recorder]`: how `cell tap` keeps what it records.
+    #[serde(default)]
+    pub recorder: RecorderConfig,
+}
+
+/// `[recorder]`: how `cell tap` records (issue 13).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    /// Quality of the JPEG camera frames (OpenCV `IMWRITE_JPEG_QUALITY`, 1..100); the raw
+    /// frames are kept only with `cell tap --raw-images`.
+    pub jpeg_quality: u8,
+    /// Seconds of every stream the black box keeps before a fault halt (`cell tap
+    /// --blackbox`).
+    pub blackbox_before_s: f64,
+    /// Seconds after the halt it waits for before writing the file.
+    pub blackbox_after_s: f64,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        RecorderConfig {
+            jpeg_quality: 75,
+            blackbox_before_s: 10.0,
+            blackbox_after_s: 5.0,
+        }
+    }
+}
+
+impl CheckConfig for RecorderConfig {
+    fn check(&self, key: &str) -> Result<(), ConfigError> {
+        // Below 30 the 8x8 blocks blur an 8 mm hole's rim by several pixels.
+        check_number(
+            &join(key, "jpeg_quality"),
+            self.jpeg_quality.into(),
+            30.0,
+            100.0,
+        )?;
+        // Above a minute the ring (every raw frame) takes gigabytes.
+        check_number(
+            &join(key, "blackbox_before_s"),
+            self.blackbox_before_s,
+            0.5,
+            60.0,
+        )?;
+        check_number(
+            &join(key, "blackbox_after_s"),
+            self.blackbox_after_s,
+            0.5,
+            60.0,
+        )
+    }
 }
 
 /// Which time base a cell runs on (DESIGN section 5, "Two clocks").
@@ -821,6 +873,7 @@ impl CheckConfig for CellConfig {
         self.launcher.check(&join(key, "launcher"))?;
         self.vision.check(&join(key, "vision"))?;
         self.sim.check(&join(key, "sim"))?;
+        self.recorder.check(&join(key, "recorder"))?;
         self.clock().map(|_| ())
     }
 }

@@ -10,7 +10,8 @@ whose size equals each message's length and whose fields tile the payload; every
 channel has a well-known schema name and JSON messages; a channel of ours in JSON
 (robotcell.Controller) has its JSON Schema, and every message holds the keys it requires; the
 robotcell.tap.counts metadata
-agrees with the raw message counts. Exits 1 naming the file and the fault, else prints a summary.
+agrees with the raw message counts (camera/image counted on the JPEG channel that stands for
+it when the raw frames are not recorded). Exits 1 naming the file and the fault, else prints a summary.
 """
 import json
 import sys
@@ -44,6 +45,10 @@ def validate(path):
         summary = reader.get_summary()
         if summary is None:
             raise ValueError("no summary section (the tap did not finish)")
+        # A channel that stands for a stream whose raw samples are not in the file (the JPEG
+        # camera frames, metadata raw_frames: none) counts as that stream.
+        stands_for = {cid: ch.metadata["stream"] for cid, ch in summary.channels.items()
+                      if ch.metadata.get("raw_frames") == "none" and "stream" in ch.metadata}
         for cid, ch in summary.channels.items():
             schema = summary.schemas.get(ch.schema_id)
             if ch.message_encoding == "robotcell.raw":
@@ -58,6 +63,10 @@ def validate(path):
                     raise ValueError(f"{channel.topic}: {len(message.data)} bytes, schema says {size}")
             else:
                 value = json.loads(message.data)
+                if channel.id in stands_for:
+                    counts[stands_for[channel.id]] += 1
+                    if value.get("format") != channel.metadata.get("format") or "robotcell" not in value:
+                        raise ValueError(f"{channel.topic}: a frame is not {channel.metadata.get('format')} with its robotcell fields")
                 if schema.name in OURS:
                     missing = set(json.loads(schema.data)["required"]) - set(value)
                     if missing:

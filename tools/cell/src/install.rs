@@ -32,7 +32,7 @@ macro_rules! deploy_file {
 }
 
 /// Every unit of `deploy/systemd/`.
-const UNITS: [(&str, &str); 9] = [
+const UNITS: [(&str, &str); 10] = [
     deploy_file!("systemd/robotcell.target"),
     deploy_file!("systemd/robotcell-sim.target"),
     deploy_file!("systemd/robotcell-controller.service"),
@@ -42,6 +42,7 @@ const UNITS: [(&str, &str); 9] = [
     deploy_file!("systemd/robotcell-kinect.service"),
     deploy_file!("systemd/robotcell-world-sim.service"),
     deploy_file!("systemd/robotcell-tap.service"),
+    deploy_file!("systemd/robotcell-blackbox.service"),
 ];
 const TMPFILES: (&str, &str) = deploy_file!("systemd/tmpfiles.d/robotcell.conf");
 const SYSUSERS: (&str, &str) = deploy_file!("systemd/sysusers.d/robotcell.conf");

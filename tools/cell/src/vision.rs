@@ -115,8 +115,10 @@ pub fn bench(args: BenchVisionArgs) -> Result<i32> {
 #[command(
     after_help = "Example:\n  cell run --scenario deploy/scenarios/calibration_error.toml --out out/cal\n  \
 cell eval recording out/cal/cell.mcap --json --plot out/cal/vision.png\n\n\
-Needs the raw camera/image, controller/status, world/truth and supervisor/mode channels (a simulated run recorded \
-by `cell tap`). Exit code 1 when an insertion was missed or falsely seen."
+Needs the camera/image (raw, or the JPEG frames `cell tap` records by default), controller/status, world/truth, \
+supervisor/mode and vision/screws channels (a simulated run recorded by `cell tap`). To measure what JPEG costs screw vision, \
+record with `cell run --raw-images` and compare --jpeg-quality Q against no flag on the same file. \
+Exit code 1 when an insertion was missed or falsely seen."
 )]
 pub struct EvalRecordingArgs {
     /// The recording.
@@ -131,6 +133,10 @@ pub struct EvalRecordingArgs {
     /// Also draw the timeline (true insertions, detections, misses, false insertions) here.
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
+    /// Send every frame through JPEG at this quality (30..100) before scoring: what screw
+    /// vision sees on a compressed recording, measured on the raw frames of the same run.
+    #[arg(long, value_name = "Q", value_parser = clap::value_parser!(u8).range(30..=100))]
+    jpeg_quality: Option<u8>,
 }
 
 /// Re-runs screw vision on a recording and scores it; exit code 1 on a missed or false
@@ -143,9 +149,11 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     use cell_recorder::read::{decode, for_each_raw, require_streams};
     use cell_vision_eval::recording::RecordingScore;
     use shared_types::samples::{
-        CameraImage, ControllerStatus, SampleHeader, SupervisorMode, WorldTruth,
+        CameraImage, ControllerStatus, SampleHeader, ScrewTable, SupervisorMode, WorldTruth,
     };
-    use shared_types::streams::{CAMERA_IMAGE, CONTROLLER_STATUS, SUPERVISOR_MODE, WORLD_TRUTH};
+    use shared_types::streams::{
+        CAMERA_IMAGE, CONTROLLER_STATUS, SUPERVISOR_MODE, VISION_SCREWS, WORLD_TRUTH,
+    };
 
     let config: CellConfig = cell_runtime::config::load(&args.config)?;
     let names = [
@@ -153,11 +161,13 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
         CONTROLLER_STATUS.spec.name,
         WORLD_TRUTH.spec.name,
         SUPERVISOR_MODE.spec.name,
+        VISION_SCREWS.spec.name,
     ];
-    let mut score = RecordingScore::new(cell_screw_vision::ScrewVision::new(&config)?);
+    let mut score = RecordingScore::new(&config)?;
     let mut truth: Option<Box<WorldTruth>> = None;
-    let mut tightened_mask = 0u64;
+    let mut tightened = cell_vision_eval::recording::RecordedTightened::default();
     let mut image: Box<CameraImage> = bytemuck::zeroed_box();
+    let mut jpeg = args.jpeg_quality.map(cell_recorder::jpeg::JpegEncoder::new);
     // The run as `cell run` saw it, for issue 19's counts: times from the first sample.
     let mut log: Option<RunLog> = None;
     let mut last_ns = 0;
@@ -175,6 +185,9 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
             n if n == SUPERVISOR_MODE.spec.name => {
                 run.on_mode(&decode::<SupervisorMode>(&raw), quiet);
             }
+            n if n == VISION_SCREWS.spec.name => {
+                tightened.on_table(&decode::<ScrewTable>(&raw));
+            }
             n if n == WORLD_TRUTH.spec.name => {
                 let w = decode::<WorldTruth>(&raw);
                 run.on_truth(&w, quiet);
@@ -185,7 +198,7 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
                 let status = decode::<ControllerStatus>(&raw);
                 run.on_status(&status, quiet);
                 marks.on_status(raw.log_time, &status);
-                tightened_mask = status.tightened_mask;
+                tightened.on_status(status.tightened_mask);
             }
             _ => {
                 let Some(truth) = truth.as_deref() else {
@@ -193,7 +206,10 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
                 };
                 first_scored_ns.get_or_insert(raw.log_time);
                 bytemuck::bytes_of_mut(image.as_mut()).copy_from_slice(raw.data);
-                score.image(raw.log_time, &image, tightened_mask, truth)?;
+                if let Some(encoder) = jpeg.as_mut() {
+                    cell_recorder::jpeg::round_trip(encoder, &mut image)?;
+                }
+                score.image(raw.log_time, &image, &tightened.places(), truth)?;
                 let frames = score.frames();
                 if frames.is_multiple_of(300) {
                     eprintln!("eval recording: {frames} images");

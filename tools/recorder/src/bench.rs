@@ -96,7 +96,7 @@ fn camera_child(ipc: &IpcSettings, seconds: f64) -> anyhow::Result<i32> {
             f.height = IMAGE_HEIGHT as u32;
             f.encoding = encoding::MONO8;
             f.stride = IMAGE_WIDTH as u32;
-            // A moving gradient with sensor-like noise (an LCG), so zstd and PNG work as hard
+            // A moving gradient with sensor-like noise (an LCG), so zstd and JPEG work as hard
             // as on a real frame rather than on a flat test pattern.
             let mut lcg = u32::from(n).wrapping_mul(2_654_435_761) | 1;
             for (i, p) in f.pixels.iter_mut().enumerate() {

@@ -1,5 +1,6 @@
 //! One generic [`Channel`] per stream of the table, instantiated for each typed handle.
 
+use crate::blackbox::BlackBox;
 use crate::recorder::{RecordError, Recordable, Recorder, StreamCounts};
 use cell_runtime::node::CellNode;
 use cell_runtime::ports::{Every, PortOpenError};
@@ -35,12 +36,91 @@ pub fn typed_streams() -> Vec<&'static StreamSpec> {
     out
 }
 
+/// Where the tap's samples go: the continuous recording, the black box, or both.
+pub struct Sinks<'a, W: Write + Seek> {
+    /// The continuous recording.
+    pub recorder: Option<&'a mut Recorder<W>>,
+    /// The black box.
+    pub blackbox: Option<&'a mut BlackBox>,
+}
+
+impl<W: Write + Seek> Sinks<'_, W> {
+    fn take<T: Recordable>(
+        &mut self,
+        spec: &'static StreamSpec,
+        sample: &T,
+    ) -> Result<(), RecordError> {
+        if let Some(b) = self.blackbox.as_deref_mut() {
+            b.push(spec, sample);
+        }
+        match self.recorder.as_deref_mut() {
+            Some(r) => r.record(spec, sample),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Adds the raw channel of the stream `spec` names to `recorder`, with its payload type.
+pub fn add_stream_by_spec<W: Write + Seek>(
+    recorder: &mut Recorder<W>,
+    spec: &'static StreamSpec,
+) -> Result<(), RecordError> {
+    macro_rules! add {
+        ($h:ident) => {
+            if spec.name == streams::$h.spec.name {
+                return add_typed(recorder, &streams::$h);
+            }
+        };
+    }
+    for_each_stream!(add);
+    Err(RecordError::UnknownStream(spec.name))
+}
+
+fn add_typed<T: Recordable, W: Write + Seek>(
+    recorder: &mut Recorder<W>,
+    stream: &Stream<T>,
+) -> Result<(), RecordError> {
+    recorder.add_stream::<T>(stream.spec).map(|_| ())
+}
+
+/// Records one sample of the stream `spec` names from its payload bytes (8-byte aligned,
+/// exactly the payload's size), as the typed path would.
+pub fn record_bytes<W: Write + Seek>(
+    recorder: &mut Recorder<W>,
+    spec: &'static StreamSpec,
+    bytes: &[u8],
+) -> Result<(), RecordError> {
+    macro_rules! rec {
+        ($h:ident) => {
+            if spec.name == streams::$h.spec.name {
+                return record_typed(recorder, &streams::$h, bytes);
+            }
+        };
+    }
+    for_each_stream!(rec);
+    Err(RecordError::UnknownStream(spec.name))
+}
+
+fn record_typed<T: Recordable, W: Write + Seek>(
+    recorder: &mut Recorder<W>,
+    stream: &Stream<T>,
+    bytes: &[u8],
+) -> Result<(), RecordError> {
+    let sample: &T = bytemuck::try_from_bytes(bytes).map_err(|_| RecordError::LayoutMismatch {
+        stream: stream.spec.name,
+        type_name: (stream.spec.type_name)(),
+        size: bytes.len(),
+        layout: T::LAYOUT.type_name,
+    })?;
+    recorder.record(stream.spec, sample)
+}
+
 /// A recorded stream of any payload type.
 pub trait AnyChannel<W: Write + Seek> {
     /// The stream.
     fn spec(&self) -> &'static StreamSpec;
-    /// Writes every pending sample; returns how many.
-    fn poll(&mut self, now_ns: u64, recorder: &mut Recorder<W>) -> Result<usize, RecordError>;
+    /// Hands every pending sample to the sinks; returns how many.
+    fn poll(&mut self, now_ns: u64, sinks: &mut Sinks<'_, W>) -> Result<usize, RecordError>;
     /// What the reader counted so far.
     fn counts(&self) -> StreamCounts;
 }
@@ -51,13 +131,15 @@ pub struct Channel<T: Recordable> {
 }
 
 impl<T: Recordable> Channel<T> {
-    /// Subscribes to `stream` and adds its raw channel to `recorder`.
+    /// Subscribes to `stream` and adds its raw channel to `recorder`, if any.
     pub fn open<W: Write + Seek>(
         node: &CellNode,
         stream: &Stream<T>,
-        recorder: &mut Recorder<W>,
+        recorder: Option<&mut Recorder<W>>,
     ) -> Result<Channel<T>, ChannelOpenError> {
-        recorder.add_stream::<T>(stream.spec)?;
+        if let Some(recorder) = recorder {
+            recorder.add_stream::<T>(stream.spec)?;
+        }
         Ok(Channel {
             reader: node.every(stream)?,
         })
@@ -69,12 +151,12 @@ impl<T: Recordable, W: Write + Seek> AnyChannel<W> for Channel<T> {
         self.reader.spec()
     }
 
-    fn poll(&mut self, now_ns: u64, recorder: &mut Recorder<W>) -> Result<usize, RecordError> {
+    fn poll(&mut self, now_ns: u64, sinks: &mut Sinks<'_, W>) -> Result<usize, RecordError> {
         let spec = self.reader.spec();
         let mut failed = None;
         let n = self.reader.drain(now_ns, |sample| {
             if failed.is_none() {
-                failed = recorder.record(spec, sample).err();
+                failed = sinks.take(spec, sample).err();
             }
         });
         failed.map_or(Ok(n), Err)
@@ -103,17 +185,19 @@ pub enum ChannelOpenError {
     Record(#[from] RecordError),
 }
 
-/// Opens a channel for every stream `selected` accepts, in table order.
+/// Opens a channel for every stream `selected` accepts, in table order, with its raw
+/// channel in `recorder` if there is one.
 pub fn open_channels<W: Write + Seek + 'static>(
     node: &CellNode,
-    recorder: &mut Recorder<W>,
+    mut recorder: Option<&mut Recorder<W>>,
     selected: &dyn Fn(&str) -> bool,
 ) -> Result<Vec<Box<dyn AnyChannel<W>>>, ChannelOpenError> {
     let mut out: Vec<Box<dyn AnyChannel<W>>> = Vec::new();
     macro_rules! open {
         ($h:ident) => {
             if selected(streams::$h.spec.name) {
-                out.push(Box::new(Channel::open(node, &streams::$h, recorder)?));
+                let r = recorder.as_deref_mut();
+                out.push(Box::new(Channel::open(node, &streams::$h, r)?));
             }
         };
     }

@@ -9,11 +9,13 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 use shared_types::robot::{LinkFrames, Pose, JOINTS};
 use shared_types::samples::*;
+use std::collections::BTreeMap;
 
 /// The Foxglove channels the tap writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum FoxgloveTopic {
-    /// The camera as `foxglove.CompressedImage` (PNG).
+    /// The camera as `foxglove.CompressedImage`: every frame as JPEG, with the rest of the
+    /// frame, so that readers rebuild camera/image from it.
     Camera,
     /// Base, links, tool, camera and Kinect frames as `foxglove.FrameTransforms`.
     Transforms,
@@ -347,70 +349,114 @@ pub fn screws_scene(stamp: u64, t: &ScrewTable) -> Value {
     json!({"deletions": [], "entities": [entity(stamp, frames::BASE, "screws", spheres, vec![], texts)]})
 }
 
-/// Why a camera frame could not be turned into a PNG.
-#[derive(Debug, thiserror::Error)]
-pub enum ImageEncodeError {
-    /// The frame's size fields disagree with its pixels.
-    #[error("camera frame is {width}x{height} stride {stride}, not a mono8 1024x768 frame")]
-    Geometry {
-        /// Width [px].
-        width: u32,
-        /// Height [px].
-        height: u32,
-        /// Stride [bytes].
-        stride: u32,
-    },
-    /// The PNG encoder failed.
-    #[error("PNG encoding failed")]
-    Png(#[from] png::EncodingError),
+/// Channel metadata of the camera channel: how its frames are encoded and whether the raw
+/// frames are in the file too, so that a reader never guesses (read.rs).
+pub fn camera_channel_metadata(jpeg_quality: u8, raw_frames: bool) -> BTreeMap<String, String> {
+    let raw = match raw_frames {
+        true => "camera/image (robotcell.raw)",
+        false => "none",
+    };
+    BTreeMap::from([
+        ("stream".to_string(), "camera/image".to_string()),
+        ("format".to_string(), "jpeg".to_string()),
+        ("jpeg_quality".to_string(), jpeg_quality.to_string()),
+        ("raw_frames".to_string(), raw.to_string()),
+        (
+            "frame_fields".to_string(),
+            format!(
+                "robotcell: the rest of {} (header, q_at_capture, width, height, encoding, stride)",
+                CAMERA_FRAME_TYPE
+            ),
+        ),
+    ])
 }
 
-/// Width and height of the Foxglove preview: the frame binned 2x2 (the raw channel keeps
-/// every full frame; the preview only has to show what the camera sees).
-pub const PREVIEW_SIZE: (usize, usize) = (IMAGE_WIDTH / 2, IMAGE_HEIGHT / 2);
+/// The payload type the camera channel's frames rebuild.
+pub const CAMERA_FRAME_TYPE: &str = "robotcell.CameraImage.v2";
 
-/// Encodes a mono8 frame, binned 2x2, as PNG into `out` (fast deflate, Sub filter: about a
-/// millisecond per frame; binning also averages sensor noise away, so it compresses).
-pub fn png_mono8(image: &CameraImage, out: &mut Vec<u8>) -> Result<(), ImageEncodeError> {
-    let (w, h, stride) = (image.width, image.height, image.stride);
-    if w as usize != IMAGE_WIDTH || h as usize != IMAGE_HEIGHT || stride != w {
-        return Err(ImageEncodeError::Geometry {
-            width: w,
-            height: h,
-            stride,
-        });
-    }
-    let (pw, ph) = PREVIEW_SIZE;
-    let mut binned = vec![0u8; pw * ph];
-    for (y, row) in binned.chunks_exact_mut(pw).enumerate() {
-        let top = &image.pixels[2 * y * IMAGE_WIDTH..][..IMAGE_WIDTH];
-        let bottom = &image.pixels[(2 * y + 1) * IMAGE_WIDTH..][..IMAGE_WIDTH];
-        for (x, p) in row.iter_mut().enumerate() {
-            let sum = u16::from(top[2 * x])
-                + u16::from(top[2 * x + 1])
-                + u16::from(bottom[2 * x])
-                + u16::from(bottom[2 * x + 1]);
-            *p = ((sum + 2) / 4) as u8;
-        }
-    }
-    out.clear();
-    let mut encoder = png::Encoder::new(&mut *out, pw as u32, ph as u32);
-    encoder.set_color(png::ColorType::Grayscale);
-    encoder.set_depth(png::BitDepth::Eight);
-    encoder.set_compression(png::Compression::Fast);
-    encoder.set_filter(png::FilterType::Sub);
-    let mut writer = encoder.write_header()?;
-    writer.write_image_data(&binned)?;
-    writer.finish()?;
-    Ok(())
-}
-
-/// `foxglove.CompressedImage` around PNG bytes, in the camera frame.
-pub fn compressed_image(stamp: u64, png_bytes: &[u8]) -> Value {
+/// `foxglove.CompressedImage` around the JPEG of `image`, in the camera frame, stamped with
+/// its capture time. `robotcell` holds the rest of the frame, so that `cell replay` and
+/// `cell eval recording` rebuild the [`CameraImage`] from this message alone.
+pub fn camera_frame(image: &CameraImage, jpeg: &[u8]) -> Value {
+    let h = &image.header;
     json!({
-        "timestamp": time(stamp),
+        "timestamp": time(h.source_time_ns),
         "frame_id": frames::CAMERA,
-        "data": base64::engine::general_purpose::STANDARD.encode(png_bytes),
-        "format": "png",
+        "data": base64::engine::general_purpose::STANDARD.encode(jpeg),
+        "format": "jpeg",
+        "robotcell": {
+            "sequence": h.sequence,
+            "source_time_ns": h.source_time_ns,
+            "publish_time_ns": h.publish_time_ns,
+            "flags": h.flags,
+            "q_at_capture": image.q_at_capture,
+            "width": image.width,
+            "height": image.height,
+            "encoding": image.encoding,
+            "stride": image.stride,
+        },
     })
+}
+
+/// Why a camera channel message could not be turned back into a frame.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraFrameError {
+    /// Not the JSON [`camera_frame`] writes.
+    #[error("not a robotcell camera frame: {0}")]
+    Json(String),
+    /// The data field is not base64.
+    #[error("the data field is not base64: {0}")]
+    Base64(#[from] base64::DecodeError),
+    /// The JPEG or the frame's fields are wrong.
+    #[error(transparent)]
+    Jpeg(#[from] crate::jpeg::JpegError),
+}
+
+#[derive(serde::Deserialize)]
+struct FrameJson {
+    data: String,
+    format: String,
+    robotcell: FrameFields,
+}
+
+#[derive(serde::Deserialize)]
+struct FrameFields {
+    sequence: u64,
+    source_time_ns: u64,
+    publish_time_ns: u64,
+    flags: u32,
+    q_at_capture: [f64; JOINTS],
+    width: u32,
+    height: u32,
+    encoding: u32,
+    stride: u32,
+}
+
+/// Rebuilds into `image` the frame a [`camera_frame`] message holds, JPEG decoded.
+pub fn parse_camera_frame(message: &[u8], image: &mut CameraImage) -> Result<(), CameraFrameError> {
+    let m: FrameJson =
+        serde_json::from_slice(message).map_err(|e| CameraFrameError::Json(e.to_string()))?;
+    if m.format != "jpeg" {
+        return Err(CameraFrameError::Json(format!(
+            "format {:?}, expected \"jpeg\"",
+            m.format
+        )));
+    }
+    let f = m.robotcell;
+    image.header = SampleHeader {
+        sequence: f.sequence,
+        source_time_ns: f.source_time_ns,
+        publish_time_ns: f.publish_time_ns,
+        flags: f.flags,
+        reserved: 0,
+    };
+    image.q_at_capture = f.q_at_capture;
+    image.width = f.width;
+    image.height = f.height;
+    image.encoding = f.encoding;
+    image.stride = f.stride;
+    crate::jpeg::check_geometry(image)?;
+    let jpeg = base64::engine::general_purpose::STANDARD.decode(m.data)?;
+    crate::jpeg::decode_into(&jpeg, &mut image.pixels)?;
+    Ok(())
 }

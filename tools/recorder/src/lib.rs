@@ -22,8 +22,10 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod blackbox;
 pub mod channels;
 pub mod foxglove;
+pub mod jpeg;
 pub mod layout;
 pub mod marks;
 pub mod plot;

@@ -2,9 +2,11 @@
 //! before any of their messages are handed out, the data and summary sections at the end),
 //! raw channels checked against the stream table, and errors that name the file and the fault.
 
+use crate::foxglove::{parse_camera_frame, CameraFrameError, FoxgloveTopic};
 use crate::recorder::{COUNTS_METADATA, RAW_ENCODING};
 use mcap::records::Record;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use shared_types::samples::CameraImage;
 use shared_types::streams::{self, StreamSpec};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
@@ -60,6 +62,18 @@ pub enum RecordingReadError {
         /// The payload's size.
         expected: usize,
     },
+    /// A camera message of the JPEG channel does not give back a frame.
+    #[error("{path}: {topic} message {index}: {source}")]
+    Frame {
+        /// The file.
+        path: PathBuf,
+        /// The channel's topic.
+        topic: &'static str,
+        /// Index of the message on its channel.
+        index: u64,
+        /// What is wrong with it.
+        source: CameraFrameError,
+    },
     /// A message refers to a channel the file never declared.
     #[error("{path}: a message refers to undeclared channel {channel}")]
     UnknownChannel {
@@ -80,7 +94,8 @@ pub enum RecordingReadError {
     },
 }
 
-/// One raw message of a recorded stream.
+/// One raw message of a recorded stream (camera/image frames may come decoded from the JPEG
+/// channel, see [`for_each_raw`]).
 #[derive(Debug)]
 pub struct RawSample<'a> {
     /// The stream.
@@ -123,8 +138,33 @@ fn hint(e: &mcap::McapError) -> &'static str {
     }
 }
 
+/// Where a channel's messages go.
+#[derive(Clone, Copy)]
+enum Source {
+    /// A raw channel of this stream.
+    Raw(&'static StreamSpec),
+    /// The JPEG camera channel of a file without raw frames: decoded into camera/image.
+    JpegCamera(&'static StreamSpec),
+    /// Not read.
+    Skip,
+}
+
+/// Whether a JSON channel is the JPEG camera channel that stands for camera/image: its
+/// metadata says so and that the raw frames are not in the file (else those are read).
+fn is_jpeg_camera(c: &mcap::records::Channel, schema: &str) -> bool {
+    let meta = |k: &str| c.metadata.get(k).map(String::as_str);
+    c.topic == FoxgloveTopic::Camera.topic()
+        && schema == FoxgloveTopic::Camera.schema_name()
+        && c.message_encoding == "json"
+        && meta("stream") == Some(streams::CAMERA_IMAGE.spec.name)
+        && meta("format") == Some("jpeg")
+        && meta("raw_frames") == Some("none")
+}
+
 struct Channels {
-    by_id: HashMap<u16, Option<&'static StreamSpec>>,
+    by_id: HashMap<u16, Source>,
+    /// The frame a JPEG camera message is decoded into.
+    frame: Box<CameraImage>,
     schemas: HashMap<u16, String>,
     counts: HashMap<&'static str, u64>,
 }
@@ -135,18 +175,23 @@ impl Channels {
         path: &Path,
         c: &mcap::records::Channel,
     ) -> Result<(), RecordingReadError> {
-        let spec = match streams::find(&c.topic) {
-            Some(spec) if c.message_encoding == RAW_ENCODING => spec,
-            _ => {
-                self.by_id.insert(c.id, None);
-                return Ok(());
-            }
-        };
         let schema = self
             .schemas
             .get(&c.schema_id)
             .map(String::as_str)
             .unwrap_or("(none)");
+        if is_jpeg_camera(c, schema) {
+            let source = Source::JpegCamera(streams::CAMERA_IMAGE.spec);
+            self.by_id.insert(c.id, source);
+            return Ok(());
+        }
+        let spec = match streams::find(&c.topic) {
+            Some(spec) if c.message_encoding == RAW_ENCODING => spec,
+            _ => {
+                self.by_id.insert(c.id, Source::Skip);
+                return Ok(());
+            }
+        };
         let expected = (spec.type_name)();
         if schema != expected {
             return Err(RecordingReadError::Channel {
@@ -155,13 +200,15 @@ impl Channels {
                 problem: format!("schema {schema}, this build reads {expected}"),
             });
         }
-        self.by_id.insert(c.id, Some(spec));
+        self.by_id.insert(c.id, Source::Raw(spec));
         Ok(())
     }
 }
 
 /// Reads the whole recording at `path`, checking everything, and calls `on_raw` for each raw
 /// message of the streams `wanted` accepts, in file order. Returns the summary.
+/// In a file whose camera frames are JPEG only, camera/image comes from the JPEG channel,
+/// each frame decoded (only when wanted) and rebuilt with its recorded header and joints.
 /// `on_raw` may stop the pass early with its own error.
 pub fn for_each_raw<E: From<RecordingReadError>>(
     path: &Path,
@@ -184,6 +231,7 @@ pub fn for_each_raw<E: From<RecordingReadError>>(
     );
     let mut channels = Channels {
         by_id: HashMap::new(),
+        frame: bytemuck::zeroed_box(),
         schemas: HashMap::new(),
         counts: HashMap::new(),
     };
@@ -238,9 +286,10 @@ fn handle<E: From<RecordingReadError>>(
             summary.metadata.insert(m.name, m.metadata);
         }
         Record::Message { header, data } => {
-            let spec = match channels.by_id.get(&header.channel_id) {
-                Some(Some(spec)) => *spec,
-                Some(None) => return Ok(()),
+            let (spec, jpeg) = match channels.by_id.get(&header.channel_id) {
+                Some(Source::Raw(spec)) => (*spec, false),
+                Some(Source::JpegCamera(spec)) => (*spec, true),
+                Some(Source::Skip) => return Ok(()),
                 None => {
                     let e = RecordingReadError::UnknownChannel {
                         path: path.into(),
@@ -250,6 +299,28 @@ fn handle<E: From<RecordingReadError>>(
                 }
             };
             let index = channels.counts.entry(spec.name).or_insert(0);
+            if jpeg {
+                *index += 1;
+                if !wanted(spec.name) {
+                    return Ok(());
+                }
+                let frame = channels.frame.as_mut();
+                if let Err(source) = parse_camera_frame(&data, frame) {
+                    let e = RecordingReadError::Frame {
+                        path: path.into(),
+                        topic: FoxgloveTopic::Camera.topic(),
+                        index: *index - 1,
+                        source,
+                    };
+                    return Err(e.into());
+                }
+                return on_raw(RawSample {
+                    spec,
+                    log_time: header.log_time,
+                    publish_time: frame.header.source_time_ns,
+                    data: bytemuck::bytes_of(frame),
+                });
+            }
             if data.len() != spec.payload_bytes {
                 return Err(RecordingReadError::MessageSize {
                     path: path.into(),
@@ -297,4 +368,48 @@ pub fn require_streams(
 /// Decodes a raw payload; the reader checked the size already.
 pub fn decode<T: bytemuck::Pod>(sample: &RawSample<'_>) -> T {
     bytemuck::pod_read_unaligned(sample.data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::foxglove::camera_channel_metadata;
+    use mcap::records::MessageHeader;
+
+    #[test]
+    fn a_camera_message_that_holds_no_frame_gets_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.mcap");
+        let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let mut w = mcap::Writer::new(file).unwrap();
+        let camera = FoxgloveTopic::Camera;
+        let schema = w
+            .add_schema(camera.schema_name(), "jsonschema", b"{}")
+            .unwrap();
+        let meta = camera_channel_metadata(75, false);
+        let ch = w
+            .add_channel(schema, camera.topic(), "json", &meta)
+            .unwrap();
+        let header = MessageHeader {
+            channel_id: ch,
+            sequence: 0,
+            log_time: 1,
+            publish_time: 1,
+        };
+        let message = br#"{"data": "AAAA", "format": "jpeg"}"#;
+        w.write_to_known_channel(&header, message).unwrap();
+        w.finish().unwrap();
+        drop(w);
+        let err = for_each_raw::<RecordingReadError>(&path, &|_| true, |_| Ok(()))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("/foxglove/camera message 0")
+                && err.contains("not a robotcell camera frame"),
+            "{err}"
+        );
+        // Not asked for: counted as camera/image, never decoded.
+        let summary = for_each_raw::<RecordingReadError>(&path, &|_| false, |_| Ok(())).unwrap();
+        assert_eq!(summary.messages["camera/image"], 1);
+    }
 }

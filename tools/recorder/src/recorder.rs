@@ -3,6 +3,7 @@
 //! every sample and the time.
 
 use crate::foxglove::{self, FoxgloveTopic, LogLevel};
+use crate::jpeg::JpegEncoder;
 use crate::layout::{self, Layout};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
@@ -66,8 +67,12 @@ pub struct FoxgloveSettings {
     pub b_t_k: Pose,
     /// Rate of FrameTransforms and JointStates, taken from robot/state [Hz].
     pub transforms_hz: f64,
-    /// Rate of PNG camera frames [Hz]; the raw channel keeps every frame.
-    pub image_hz: f64,
+    /// Quality of the JPEG camera channel, which holds every frame (cell.toml
+    /// `recorder.jpeg_quality`).
+    pub jpeg_quality: u8,
+    /// Also write every camera frame raw (`cell tap --raw-images`); always so without the
+    /// Foxglove channels, which hold the JPEG frames.
+    pub raw_images: bool,
     /// Rate of `robotcell.Controller` messages, taken from controller/status [Hz].
     pub controller_hz: f64,
 }
@@ -77,11 +82,10 @@ pub struct FoxgloveSettings {
 pub struct Deriver {
     settings: FoxgloveSettings,
     last_transforms: Option<u64>,
-    last_image: Option<u64>,
     last_controller: Option<u64>,
     last_transition: Option<u64>,
     last_halt: Option<(u32, u32)>,
-    png: Vec<u8>,
+    jpeg: JpegEncoder,
     image_errors: u64,
     pending: Vec<(FoxgloveTopic, Value)>,
 }
@@ -103,14 +107,14 @@ fn due(last: &mut Option<u64>, now: u64, hz: f64) -> bool {
 impl Deriver {
     /// A deriver with these settings.
     pub fn new(settings: FoxgloveSettings) -> Deriver {
+        let jpeg = JpegEncoder::new(settings.jpeg_quality);
         Deriver {
             settings,
             last_transforms: None,
-            last_image: None,
             last_controller: None,
             last_transition: None,
             last_halt: None,
-            png: Vec::with_capacity(IMAGE_BYTES),
+            jpeg,
             image_errors: 0,
             pending: Vec::new(),
         }
@@ -139,19 +143,23 @@ impl Deriver {
         self.push(FoxgloveTopic::Joints, foxglove::joint_states(stamp, s));
     }
 
-    fn camera(&mut self, image: &CameraImage, stamp: u64) {
-        if !self.settings.enabled || !due(&mut self.last_image, stamp, self.settings.image_hz) {
+    /// Every frame, as JPEG: the camera's recording when the raw frames are not kept.
+    fn camera(&mut self, image: &CameraImage) {
+        if !self.settings.enabled {
             return;
         }
-        let mut png = std::mem::take(&mut self.png);
-        match foxglove::png_mono8(image, &mut png) {
-            Ok(()) => self.push(
-                FoxgloveTopic::Camera,
-                foxglove::compressed_image(stamp, &png),
-            ),
+        match self.jpeg.encode(image) {
+            Ok(bytes) => {
+                let msg = foxglove::camera_frame(image, bytes);
+                self.push(FoxgloveTopic::Camera, msg);
+            }
             Err(_) => self.image_errors += 1,
         }
-        self.png = png;
+    }
+
+    /// Whether the raw camera frames are recorded: asked for, or no JPEG channel.
+    pub fn raw_images(&self) -> bool {
+        self.settings.raw_images || !self.settings.enabled
     }
 
     fn mode(&mut self, m: &SupervisorMode, stamp: u64) {
@@ -191,7 +199,8 @@ impl Deriver {
         }
     }
 
-    /// PNG encodings that failed (a frame whose size fields lie); the raw channel keeps them.
+    /// JPEG encodings that failed (a frame whose size fields lie); lost unless the raw
+    /// frames are kept.
     pub fn image_errors(&self) -> u64 {
         self.image_errors
     }
@@ -208,8 +217,8 @@ impl Recordable for RobotCommand {
 }
 impl Recordable for CameraImage {
     const LAYOUT: &'static Layout = &layout::CAMERA_IMAGE;
-    fn derive(&self, d: &mut Deriver, stamp: u64) {
-        d.camera(self, stamp)
+    fn derive(&self, d: &mut Deriver, _stamp: u64) {
+        d.camera(self)
     }
 }
 impl Recordable for KinectSkeleton {
@@ -284,7 +293,9 @@ pub fn write_options(zstd_level: Option<u32>) -> WriteOptions {
 /// Writes one recording.
 pub struct Recorder<W: Write + Seek> {
     writer: Writer<W>,
-    raw: BTreeMap<&'static str, u16>,
+    /// Raw channel ids by stream; `None` for a stream taken only into a derived channel (the
+    /// camera without `--raw-images`).
+    raw: BTreeMap<&'static str, Option<u16>>,
     foxglove: BTreeMap<FoxgloveTopic, u16>,
     deriver: Deriver,
     flush_period_ns: u64,
@@ -316,9 +327,16 @@ impl<W: Write + Seek> Recorder<W> {
                     "jsonschema",
                     topic.schema().as_bytes(),
                 )?;
+                let meta = match topic {
+                    FoxgloveTopic::Camera => foxglove::camera_channel_metadata(
+                        foxglove.jpeg_quality,
+                        foxglove.raw_images,
+                    ),
+                    _ => BTreeMap::new(),
+                };
                 ids.insert(
                     topic,
-                    writer.add_channel(schema, topic.topic(), "json", &BTreeMap::new())?,
+                    writer.add_channel(schema, topic.topic(), "json", &meta)?,
                 );
             }
         }
@@ -333,11 +351,12 @@ impl<W: Write + Seek> Recorder<W> {
         })
     }
 
-    /// Adds the raw channel of `spec`, whose payload is `T`. Returns its channel id.
+    /// Adds the raw channel of `spec`, whose payload is `T`. Returns its channel id, or
+    /// `None` for camera/image when only its JPEG channel keeps it.
     pub fn add_stream<T: Recordable>(
         &mut self,
         spec: &'static StreamSpec,
-    ) -> Result<u16, RecordError> {
+    ) -> Result<Option<u16>, RecordError> {
         let layout = T::LAYOUT;
         let type_name = (spec.type_name)();
         if type_name != layout.type_name || spec.payload_bytes != layout.size {
@@ -347,6 +366,11 @@ impl<W: Write + Seek> Recorder<W> {
                 size: spec.payload_bytes,
                 layout: layout.type_name,
             });
+        }
+        if spec.name == shared_types::streams::CAMERA_IMAGE.spec.name && !self.deriver.raw_images()
+        {
+            self.raw.insert(spec.name, None);
+            return Ok(None);
         }
         let schema =
             self.writer
@@ -358,8 +382,8 @@ impl<W: Write + Seek> Recorder<W> {
         let id = self
             .writer
             .add_channel(schema, spec.name, RAW_ENCODING, &meta)?;
-        self.raw.insert(spec.name, id);
-        Ok(id)
+        self.raw.insert(spec.name, Some(id));
+        Ok(Some(id))
     }
 
     /// Writes one sample: its raw bytes (log time = publish time, publish time = source
@@ -369,19 +393,21 @@ impl<W: Write + Seek> Recorder<W> {
         spec: &'static StreamSpec,
         sample: &T,
     ) -> Result<(), RecordError> {
-        let id = *self
+        let raw = *self
             .raw
             .get(spec.name)
             .ok_or(RecordError::UnknownStream(spec.name))?;
         let h = sample.header();
-        let header = MessageHeader {
-            channel_id: id,
-            sequence: h.sequence as u32,
-            log_time: h.publish_time_ns,
-            publish_time: h.source_time_ns,
-        };
-        self.writer
-            .write_to_known_channel(&header, bytemuck::bytes_of(sample))?;
+        if let Some(id) = raw {
+            let header = MessageHeader {
+                channel_id: id,
+                sequence: h.sequence as u32,
+                log_time: h.publish_time_ns,
+                publish_time: h.source_time_ns,
+            };
+            self.writer
+                .write_to_known_channel(&header, bytemuck::bytes_of(sample))?;
+        }
         sample.derive(&mut self.deriver, h.publish_time_ns);
         self.write_derived(h.publish_time_ns)
     }
@@ -413,6 +439,17 @@ impl<W: Write + Seek> Recorder<W> {
         self.writer.flush()?;
         self.last_flush_ns = now_ns;
         Ok(true)
+    }
+
+    /// Writes one metadata record.
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), RecordError> {
+        let name = name.to_string();
+        self.writer.write_metadata(&Metadata { name, metadata })?;
+        Ok(())
     }
 
     /// The Foxglove deriver (for its counters).

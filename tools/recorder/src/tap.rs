@@ -1,6 +1,7 @@
 //! `cell tap`: a low-priority process that records every stream into MCAP.
 
-use crate::channels::{open_channels, AnyChannel, ChannelOpenError};
+use crate::blackbox::{BlackBox, BlackBoxSettings, DumpReport};
+use crate::channels::{open_channels, AnyChannel, ChannelOpenError, Sinks};
 use crate::recorder::{write_options, FoxgloveSettings, RecordError, Recorder, StreamCounts};
 use cell_runtime::clock::{monotonic_ns, Clock};
 use cell_runtime::node::{CellNode, IpcSettings, NodeCreateError};
@@ -15,14 +16,28 @@ use std::time::Duration;
 /// Arguments of `cell tap`.
 #[derive(Debug, Clone, clap::Args)]
 #[command(after_help = "Examples:\n  cell tap --out run.mcap\n  \
-cell tap --out perception.mcap --streams camera/image,kinect/skeleton --duration 30\n\n\
+cell tap --out perception.mcap --streams camera/image,kinect/skeleton --duration 30\n  \
+cell tap --blackbox-only --blackbox /var/lib/robotcell/blackbox\n\n\
+Camera frames are recorded as JPEG (foxglove.CompressedImage on /foxglove/camera, every frame, \
+with the frame's header and joints), raw as well only with --raw-images. \
 Stops and finishes the file on SIGINT/SIGTERM or after --duration; a chunk is finished every \
 second, so a SIGKILL loses at most about a second. Counts go to the file's metadata \
 (robotcell.tap.counts).")]
 pub struct TapArgs {
     /// The MCAP file to write (replaced if it exists).
-    #[arg(long, value_name = "FILE.mcap")]
-    pub out: PathBuf,
+    #[arg(
+        long,
+        value_name = "FILE.mcap",
+        required_unless_present = "blackbox_only"
+    )]
+    pub out: Option<PathBuf>,
+    /// Keep a black box: the last `recorder.blackbox_before_s` of every stream in memory,
+    /// written with the `blackbox_after_s` after it into DIR at every fault halt.
+    #[arg(long, value_name = "DIR")]
+    pub blackbox: Option<PathBuf>,
+    /// Only the black box, no continuous recording (what a deployed cell runs).
+    #[arg(long, requires = "blackbox")]
+    pub blackbox_only: bool,
     /// Comma-separated stream names to record (default: every stream of the table).
     #[arg(long, value_delimiter = ',', value_name = "a,b")]
     pub streams: Option<Vec<String>>,
@@ -35,12 +50,17 @@ pub struct TapArgs {
     /// zstd level of the chunks (1 fastest .. 19).
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub zstd_level: u32,
-    /// Write only the raw channels, no Foxglove ones.
+    /// Write only the raw channels, no Foxglove ones (the camera frames are then raw).
     #[arg(long)]
     pub no_foxglove: bool,
-    /// Rate of the Foxglove PNG camera channel [Hz]; the raw channel keeps every frame.
-    #[arg(long, default_value_t = 10.0, value_name = "HZ")]
-    pub image_hz: f64,
+    /// Also record every camera frame raw (786 KB each, about 1 GB a minute); by default
+    /// the frames are kept only as JPEG on /foxglove/camera, which `cell replay` and `cell
+    /// eval recording` decode.
+    #[arg(long)]
+    pub raw_images: bool,
+    /// JPEG quality of the camera frames, 30..100 (default: cell.toml `recorder.jpeg_quality`).
+    #[arg(long, value_name = "Q")]
+    pub jpeg_quality: Option<u8>,
     /// Rate of the Foxglove transforms and joint states [Hz].
     #[arg(long, default_value_t = 50.0, value_name = "HZ")]
     pub transforms_hz: f64,
@@ -105,19 +125,23 @@ pub enum TapError {
 }
 
 /// What a finished tap wrote.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct TapSummary {
     /// Counts per stream, in table order.
     pub counts: Vec<(&'static str, StreamCounts)>,
     /// How long it recorded [s].
     pub seconds: f64,
+    /// The black-box files written (or failed), in order.
+    pub blackbox: Vec<DumpReport>,
 }
 
 /// A tap's settings after checking.
 #[derive(Debug, Clone)]
 pub struct TapOptions {
-    /// The MCAP file.
-    pub out: PathBuf,
+    /// The continuous recording's MCAP file (None: black box only).
+    pub out: Option<PathBuf>,
+    /// The black box, if kept.
+    pub blackbox: Option<BlackBoxSettings>,
     /// The streams to record (names from the table).
     pub streams: Vec<&'static str>,
     /// Stop after this long.
@@ -144,6 +168,19 @@ fn positive(flag: &'static str, value: f64) -> Result<f64, TapError> {
             flag,
             what: "above 0",
             value,
+        }),
+    }
+}
+
+/// The JPEG quality: `--jpeg-quality`, else the config's (checked when it was loaded).
+fn jpeg_quality(flag: Option<u8>, config: &CellConfig) -> Result<u8, TapError> {
+    match flag {
+        None => Ok(config.recorder.jpeg_quality),
+        Some(q @ 30..=100) => Ok(q),
+        Some(q) => Err(TapError::BadNumber {
+            flag: "--jpeg-quality",
+            what: "from 30 to 100",
+            value: q.into(),
         }),
     }
 }
@@ -178,8 +215,26 @@ impl TapOptions {
             .map(|d| positive("--duration", d))
             .transpose()?;
         let cal = &config.calibration;
+        let foxglove = FoxgloveSettings {
+            enabled: !args.no_foxglove,
+            e_t_tool: cal.tool_in_flange.to_pose(),
+            e_t_c: cal.camera_in_flange.to_pose(),
+            b_t_k: cal.kinect_in_base.to_pose(),
+            transforms_hz: positive("--transforms-hz", args.transforms_hz)?,
+            jpeg_quality: jpeg_quality(args.jpeg_quality, config)?,
+            raw_images: args.raw_images,
+            controller_hz: positive("--controller-hz", args.controller_hz)?,
+        };
+        let recorder = &config.recorder;
         Ok(TapOptions {
-            out: args.out.clone(),
+            out: (!args.blackbox_only).then(|| args.out.clone()).flatten(),
+            blackbox: args.blackbox.as_ref().map(|dir| BlackBoxSettings {
+                dir: dir.clone(),
+                before_ns: (recorder.blackbox_before_s * 1e9) as u64,
+                after_ns: (recorder.blackbox_after_s * 1e9) as u64,
+                foxglove: foxglove.clone(),
+                clock_name: "",
+            }),
             streams: select_streams(args.streams.as_deref())?,
             duration: duration.map(Duration::from_secs_f64),
             zstd_level: match (args.no_compression, args.zstd_level) {
@@ -193,15 +248,7 @@ impl TapOptions {
                     })
                 }
             },
-            foxglove: FoxgloveSettings {
-                enabled: !args.no_foxglove,
-                e_t_tool: cal.tool_in_flange.to_pose(),
-                e_t_c: cal.camera_in_flange.to_pose(),
-                b_t_k: cal.kinect_in_base.to_pose(),
-                transforms_hz: positive("--transforms-hz", args.transforms_hz)?,
-                image_hz: positive("--image-hz", args.image_hz)?,
-                controller_hz: positive("--controller-hz", args.controller_hz)?,
-            },
+            foxglove,
             poll_period: POLL_PERIOD,
             progress: (args.progress_s > 0.0).then(|| Duration::from_secs_f64(args.progress_s)),
         })
@@ -216,11 +263,7 @@ fn realtime_ns() -> u64 {
 
 fn start_metadata(streams: &[&str], clock: &Clock) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
-    let name = match clock.is_sim() {
-        true => "simulated (world_sim's clock, ns)",
-        false => "CLOCK_MONOTONIC",
-    };
-    m.insert("clock".into(), name.into());
+    m.insert("clock".into(), clock_name(clock).into());
     m.insert("clock_at_start_ns".into(), clock.now_ns().to_string());
     m.insert("log_time".into(), "sample header publish_time_ns".into());
     m.insert("publish_time".into(), "sample header source_time_ns".into());
@@ -230,7 +273,7 @@ fn start_metadata(streams: &[&str], clock: &Clock) -> BTreeMap<String, String> {
     m
 }
 
-fn progress_line(elapsed: f64, channels: &[Box<dyn AnyChannel<BufWriter<File>>>]) -> String {
+fn progress_line(elapsed: f64, channels: &Channels) -> String {
     let parts: Vec<String> = channels
         .iter()
         .map(|c| {
@@ -252,36 +295,49 @@ pub fn record(
     stop: &dyn Fn() -> bool,
     on_ready: impl FnOnce(),
 ) -> Result<TapSummary, TapError> {
-    let out = &options.out;
+    let path = options.out.clone().unwrap_or_default();
     let werr = |source| TapError::Write {
-        path: out.clone(),
+        path: path.clone(),
         source,
     };
-    let file = File::create(out).map_err(|source| TapError::Create {
-        path: out.clone(),
-        source,
-    })?;
-    let mut recorder = Recorder::new(
-        BufWriter::with_capacity(1 << 20, file),
-        write_options(options.zstd_level),
-        options.foxglove.clone(),
-        FLUSH_PERIOD_NS,
-        start_metadata(&options.streams, clock),
-    )
-    .map_err(werr)?;
+    let mut recorder = match &options.out {
+        Some(out) => {
+            let file = File::create(out).map_err(|source| TapError::Create {
+                path: out.clone(),
+                source,
+            })?;
+            let recorder = Recorder::new(
+                BufWriter::with_capacity(1 << 20, file),
+                write_options(options.zstd_level),
+                options.foxglove.clone(),
+                FLUSH_PERIOD_NS,
+                start_metadata(&options.streams, clock),
+            );
+            Some(recorder.map_err(werr)?)
+        }
+        None => None,
+    };
+    let mut blackbox = match &options.blackbox {
+        Some(settings) => Some(start_blackbox(settings, &options.streams, clock)?),
+        None => None,
+    };
     let node = CellNode::create("tap", ipc)?;
     let selected = |name: &str| options.streams.contains(&name);
-    let mut channels = open_channels(&node, &mut recorder, &selected)?;
+    let mut channels = open_channels(&node, recorder.as_mut(), &selected)?;
     on_ready();
     let start = clock.now_ns();
     let mut next_progress = options.progress.map(|p| start + p.as_nanos() as u64);
     let end = options.duration.map(|d| start + d.as_nanos() as u64);
+    let mut dumps = Vec::new();
     loop {
         let now = clock.now_ns();
-        for c in channels.iter_mut() {
-            c.poll(now, &mut recorder).map_err(werr)?;
+        poll_all(now, &mut channels, &mut recorder, &mut blackbox).map_err(werr)?;
+        if let Some(r) = recorder.as_mut() {
+            r.flush_if_due(now).map_err(werr)?;
         }
-        recorder.flush_if_due(now).map_err(werr)?;
+        if let Some(b) = blackbox.as_mut() {
+            dumps.extend(b.tick(now, false).into_iter().inspect(report_dump));
+        }
         if let (Some(at), Some(p)) = (next_progress, options.progress) {
             if now >= at {
                 eprintln!("{}", progress_line((now - start) as f64 * 1e-9, &channels));
@@ -303,18 +359,92 @@ pub fn record(
     }
     // One last drain, so what arrived during the final sleep is kept.
     let now = clock.now_ns();
-    for c in channels.iter_mut() {
-        c.poll(now, &mut recorder).map_err(werr)?;
-    }
+    poll_all(now, &mut channels, &mut recorder, &mut blackbox).map_err(werr)?;
     let counts: Vec<_> = channels
         .iter()
         .map(|c| (c.spec().name, c.counts()))
         .collect();
-    recorder.finish(&counts).map_err(werr)?;
+    if let Some(r) = recorder {
+        r.finish(&counts).map_err(werr)?;
+    }
+    if let Some(b) = blackbox {
+        dumps.extend(b.finish(now).into_iter().inspect(report_dump));
+    }
     Ok(TapSummary {
         counts,
         seconds: (now - start) as f64 * 1e-9,
+        blackbox: dumps,
     })
+}
+
+type Channels = Vec<Box<dyn AnyChannel<BufWriter<File>>>>;
+
+fn poll_all(
+    now: u64,
+    channels: &mut Channels,
+    recorder: &mut Option<Recorder<BufWriter<File>>>,
+    blackbox: &mut Option<BlackBox>,
+) -> Result<(), RecordError> {
+    let mut sinks = Sinks {
+        recorder: recorder.as_mut(),
+        blackbox: blackbox.as_mut(),
+    };
+    for c in channels.iter_mut() {
+        c.poll(now, &mut sinks)?;
+    }
+    Ok(())
+}
+
+fn clock_name(clock: &Clock) -> &'static str {
+    match clock.is_sim() {
+        true => "simulated (world_sim's clock, ns)",
+        false => "CLOCK_MONOTONIC",
+    }
+}
+
+fn start_blackbox(
+    settings: &BlackBoxSettings,
+    streams: &[&'static str],
+    clock: &Clock,
+) -> Result<BlackBox, TapError> {
+    let mut settings = settings.clone();
+    settings.clock_name = clock_name(clock);
+    let specs: Vec<_> = streams.iter().filter_map(|n| streams::find(n)).collect();
+    let dir = settings.dir.clone();
+    let b = BlackBox::start(&specs, settings).map_err(|source| TapError::Create {
+        path: dir.clone(),
+        source,
+    })?;
+    let bytes = b.ring_bytes();
+    let total: usize = bytes.iter().map(|(_, n)| n).sum();
+    let largest = bytes.iter().max_by_key(|(_, n)| *n);
+    eprintln!(
+        "tap: black box into {}: one ring of {:.0} MB ({}: {:.0} MB); at most 6 rings ({:.0} MB) while dumps are written",
+        dir.display(),
+        total as f64 / 1e6,
+        largest.map_or("-", |(s, _)| s),
+        largest.map_or(0.0, |(_, n)| *n as f64 / 1e6),
+        6.0 * total as f64 / 1e6,
+    );
+    Ok(b)
+}
+
+fn report_dump(r: &DumpReport) {
+    let reasons: Vec<String> = r
+        .halts
+        .iter()
+        .map(|h| shared_types::samples::halt_reason_name(h.reason))
+        .collect();
+    let seconds = r.window_ns.1.saturating_sub(r.window_ns.0) as f64 * 1e-9;
+    match &r.error {
+        None => eprintln!(
+            "tap: black box: wrote {} ({} halt(s): {}; {seconds:.1} s)",
+            r.path.display(),
+            r.halts.len(),
+            reasons.join(", ")
+        ),
+        Some(e) => eprintln!("tap: black box: FAILED to write {}: {e}", r.path.display()),
+    }
 }
 
 /// Lowers the calling process's priority: nice 10 (SCHED_OTHER), or SCHED_IDLE.
@@ -345,10 +475,13 @@ pub fn run(args: TapArgs) -> anyhow::Result<i32> {
     let shutdown =
         cell_runtime::signals::Shutdown::install().context("installing signal handlers")?;
     let ready = || {
+        let into = match &options.out {
+            Some(out) => out.display().to_string(),
+            None => "the black box only".into(),
+        };
         eprintln!(
-            "tap: recording {} streams into {}",
-            options.streams.len(),
-            options.out.display()
+            "tap: recording {} streams into {into}",
+            options.streams.len()
         );
         cell_runtime::notify::ready();
     };
@@ -361,12 +494,12 @@ pub fn run(args: TapArgs) -> anyhow::Result<i32> {
     )?;
     let stop = || shutdown.requested().is_some();
     let summary = record(&ipc, &options, &mut clock, &stop, ready)?;
-    println!("{}", summary_json(&options.out, &summary));
+    println!("{}", summary_json(options.out.as_deref(), &summary));
     Ok(0)
 }
 
 /// The summary line `cell tap` prints on stdout.
-pub fn summary_json(out: &Path, s: &TapSummary) -> serde_json::Value {
+pub fn summary_json(out: Option<&Path>, s: &TapSummary) -> serde_json::Value {
     let streams: serde_json::Map<String, serde_json::Value> = s
         .counts
         .iter()
@@ -378,8 +511,21 @@ pub fn summary_json(out: &Path, s: &TapSummary) -> serde_json::Value {
             )
         })
         .collect();
-    serde_json::json!({"event": "tap_finished", "file": out.display().to_string(),
-        "seconds": s.seconds, "streams": streams})
+    let blackbox: Vec<serde_json::Value> = s
+        .blackbox
+        .iter()
+        .map(|r| {
+            let halts: Vec<String> = r
+                .halts
+                .iter()
+                .map(|h| shared_types::samples::halt_reason_name(h.reason))
+                .collect();
+            serde_json::json!({"file": r.path.display().to_string(), "halts": halts,
+                "window_ns": [r.window_ns.0, r.window_ns.1], "error": r.error})
+        })
+        .collect();
+    serde_json::json!({"event": "tap_finished", "file": out.map(|o| o.display().to_string()),
+        "seconds": s.seconds, "streams": streams, "blackbox": blackbox})
 }
 
 #[cfg(test)]

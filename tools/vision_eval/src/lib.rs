@@ -503,7 +503,7 @@ impl Score {
 }
 
 /// The `p` quantile (nearest rank) of `values`; NaN when empty.
-fn percentile(values: &mut [f64], p: f64) -> f64 {
+pub(crate) fn percentile(values: &mut [f64], p: f64) -> f64 {
     if values.is_empty() {
         return f64::NAN;
     }

@@ -52,9 +52,14 @@ pub struct RunArgs {
     /// Do not arm the controller at start-up (then `cell rearm` does it).
     #[arg(long)]
     no_arm: bool,
-    /// Do not record the streams to DIR/cell.mcap (and draw no DIR/figure3.png).
+    /// Do not record the streams to DIR/cell.mcap (and draw no DIR/figure3.png), and keep
+    /// no black box (DIR/blackbox/, a file per fault halt: README, "Recordings").
     #[arg(long)]
     no_tap: bool,
+    /// Record the camera frames raw as well as JPEG (about 1 GB a minute; see `cell tap
+    /// --help`).
+    #[arg(long)]
+    raw_images: bool,
     /// On simulated time: `fast` runs as fast as the machine allows; `realtime` paces the
     /// clock to the wall, for watching live (after a machine pause it slips, never catches
     /// up, never halts).
@@ -68,11 +73,22 @@ pub struct StartOptions<'a> {
     /// Arm the controller once at start-up (the operator's start button).
     pub arm: bool,
     /// Record every stream into this MCAP file (the recorder starts first, stops last).
-    pub tap: Option<&'a Path>,
+    pub tap: Option<TapTarget<'a>>,
     /// The time base of every process.
     pub clock: ClockKind,
     /// On simulated time, pace the clock to the wall.
     pub pace_realtime: bool,
+}
+
+/// Where and how `cell run` records.
+#[derive(Debug, Clone, Copy)]
+pub struct TapTarget<'a> {
+    /// The MCAP file.
+    pub file: &'a Path,
+    /// Keep the raw camera frames too (`cell tap --raw-images`).
+    pub raw_images: bool,
+    /// Keep a black box into this directory (`cell tap --blackbox DIR`).
+    pub blackbox: Option<&'a Path>,
 }
 
 /// Time the cell keeps running after the last touch, so the retreat and any late collision
@@ -138,8 +154,8 @@ impl Session {
         let config_path = std::fs::canonicalize(config_path)?;
         let scenario_path = std::fs::canonicalize(scenario).unwrap_or(scenario.to_path_buf());
         let mut specs = config.launcher.processes.clone();
-        if let Some(file) = options.tap {
-            specs.insert(0, tap_process(file));
+        if let Some(target) = options.tap {
+            specs.insert(0, tap_process(target));
         }
         let processes = resolve_binaries(&specs, &binary_dir()?)?;
         let clock = match options.clock {
@@ -367,17 +383,24 @@ impl Session {
 }
 
 /// The recorder as a process of the cell: `cell tap --out FILE`, at low priority.
-fn tap_process(file: &Path) -> ProcessConfig {
+fn tap_process(target: TapTarget<'_>) -> ProcessConfig {
+    let mut args = vec![
+        "tap".into(),
+        "--out".into(),
+        target.file.display().to_string(),
+        "--progress-s".into(),
+        "0".into(),
+    ];
+    if target.raw_images {
+        args.push("--raw-images".into());
+    }
+    if let Some(dir) = target.blackbox {
+        args.extend(["--blackbox".into(), dir.display().to_string()]);
+    }
     ProcessConfig {
         name: "tap".into(),
         binary: "cell".into(),
-        args: vec![
-            "tap".into(),
-            "--out".into(),
-            file.display().to_string(),
-            "--progress-s".into(),
-            "0".into(),
-        ],
+        args,
         role: shared_types::config::ProcessRole::Tool,
         takes_scenario: false,
     }
@@ -404,6 +427,7 @@ pub fn run(args: RunArgs) -> Result<i32> {
     let mcap = (!args.no_tap)
         .then(|| std::path::absolute(out.join("cell.mcap")))
         .transpose()?;
+    let blackbox = std::path::absolute(out.join("blackbox"))?;
     let clock = clock_of(&args.cell, &config)?;
     let mut session = Session::start(
         &args.cell.config,
@@ -412,7 +436,11 @@ pub fn run(args: RunArgs) -> Result<i32> {
         &args.scenario,
         StartOptions {
             arm: !args.no_arm,
-            tap: mcap.as_deref(),
+            tap: mcap.as_deref().map(|file| TapTarget {
+                file,
+                raw_images: args.raw_images,
+                blackbox: Some(&blackbox),
+            }),
             clock,
             pace_realtime: args.pace == "realtime",
         },
