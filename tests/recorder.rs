@@ -1,6 +1,7 @@
 //! The recorder end to end (issue 7): a synthetic run published through cell_runtime, tapped
 //! in-process into MCAP, read back with the `mcap` crate (CRCs on); Foxglove messages checked
-//! against the official JSON Schemas; chunk flushes while running; truncated and corrupt files;
+//! against the official JSON Schemas; chunk flushes while running; truncated and corrupt files
+//! (plotted up to the cut, or refused with the file's name, never a panic);
 //! and a replay into a fresh cell with the recorded payloads and spacing.
 
 use bytemuck::Zeroable;
@@ -544,14 +545,25 @@ fn truncated_or_corrupt_recordings_get_clear_errors() {
     let bad_path: PathBuf = iso.dir.path().join("bad.mcap");
     let png = iso.dir.path().join("bad.png");
     let ipc = IpcSettings::new(&iso.root, &format!("{}r", iso.prefix)).unwrap();
+    let mut plotted_truncated = 0;
     for (case, bytes) in corrupt_cases(&good) {
         std::fs::write(&bad_path, &bytes).unwrap();
         let plot = std::panic::catch_unwind(|| cell_recorder::plot_figure3(&bad_path, &png));
-        let err = plot
-            .unwrap_or_else(|_| panic!("{case}: plot panicked"))
-            .expect_err(&case)
-            .to_string();
-        assert!(err.contains("bad.mcap"), "{case}: {err}");
+        let plot = plot.unwrap_or_else(|_| panic!("{case}: plot panicked"));
+        match plot {
+            // A truncated file is plotted up to its last complete chunk, and says so.
+            Ok(fig) if case.starts_with("truncated") => {
+                let t = fig.truncated.expect(&case);
+                assert!(t.offset <= bytes.len() as u64, "{case}: {t}");
+                assert!(t.to_string().contains("ends mid-record"), "{case}: {t}");
+                plotted_truncated += 1;
+            }
+            Ok(_) => panic!("{case}: a corrupt file was plotted"),
+            Err(e) => {
+                let err = e.to_string();
+                assert!(err.contains("bad.mcap"), "{case}: {err}");
+            }
+        }
         let names = vec!["kinect/skeleton".to_string()];
         let replay = std::panic::catch_unwind(|| {
             cell_recorder::replay::replay(&ipc, &bad_path, &names, 50.0, &|| false)
@@ -562,6 +574,11 @@ fn truncated_or_corrupt_recordings_get_clear_errors() {
             .to_string();
         assert!(err.contains("bad.mcap"), "{case}: {err}");
     }
+    // The cuts at a half and near the end leave whole chunks of controller/status.
+    assert!(
+        plotted_truncated >= 2,
+        "{plotted_truncated} truncated files plotted"
+    );
     let missing =
         cell_recorder::plot_figure3(&iso.dir.path().join("nothing.mcap"), &png).unwrap_err();
     assert!(missing.to_string().contains("nothing.mcap"), "{missing}");

@@ -98,6 +98,40 @@ impl CellArgs {
     }
 }
 
+/// Times of log lines, naming their clocks: the wall clock in UTC (`Z`), then the cell's
+/// clock that samples and recordings are stamped with, `sim=` seconds of simulated time or
+/// `mono=` seconds of CLOCK_MONOTONIC, so a log line finds its place in an MCAP file.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LogTime;
+
+impl tracing_subscriber::fmt::time::FormatTime for LogTime {
+    fn format_time(&self, w: &mut tracing_subscriber::fmt::format::Writer<'_>) -> std::fmt::Result {
+        let wall = humantime::format_rfc3339_micros(std::time::SystemTime::now());
+        match crate::clock::simulated() {
+            Some(sim) => write!(w, "{wall} sim={:.6}s", sim.now_ns() as f64 * 1e-9),
+            None => write!(
+                w,
+                "{wall} mono={:.6}s",
+                crate::clock::monotonic_ns() as f64 * 1e-9
+            ),
+        }
+    }
+}
+
+/// Logs to stderr through `writer` (`RUST_LOG`, default `info`), with [`LogTime`] times.
+pub fn init_logging<W>(writer: W)
+where
+    W: for<'w> tracing_subscriber::fmt::MakeWriter<'w> + Send + Sync + 'static,
+{
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_timer(LogTime)
+        .with_writer(writer)
+        .init();
+}
+
 /// The `main` of every cell process: logs to stderr (`RUST_LOG`, default `info`), runs `run`,
 /// and on an error prints `NAME: error: ...` with its causes and exits with code 2, so a
 /// launcher or systemd sees a failed start the same way for every process.
@@ -111,12 +145,7 @@ pub fn process_main(
     run: impl FnOnce() -> anyhow::Result<()>,
 ) -> std::process::ExitCode {
     let (writer, flush_on_exit) = tracing_appender::non_blocking(std::io::stderr());
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(writer)
-        .init();
+    init_logging(writer);
     let result = run();
     drop(flush_on_exit);
     match result {

@@ -99,12 +99,7 @@ enum BenchCommand {
 }
 
 fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    cell_runtime::cli::init_logging(std::io::stderr);
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => launcher::run(args),

@@ -146,7 +146,7 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
         observe::RunLog,
         summary::{HandCounts, TouchOffsets},
     };
-    use cell_recorder::read::{decode, for_each_raw, require_streams};
+    use cell_recorder::read::{decode, for_each_raw_readable, require_streams};
     use cell_vision_eval::recording::RecordingScore;
     use shared_types::samples::{
         CameraImage, ControllerStatus, SampleHeader, ScrewTable, SupervisorMode, WorldTruth,
@@ -175,7 +175,8 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     // Fault halts, re-arms and touches for the timeline, timed from the first scored image.
     let mut marks = cell_recorder::marks::Marks::default();
     let mut first_scored_ns = None;
-    let summary = for_each_raw::<anyhow::Error>(&args.mcap, &|t| names.contains(&t), |raw| {
+    let wanted = |t: &str| names.contains(&t);
+    let summary = for_each_raw_readable::<anyhow::Error>(&args.mcap, &wanted, |raw| {
         // Every payload starts with its header.
         let header_bytes = &raw.data[..std::mem::size_of::<SampleHeader>()];
         let source_ns = bytemuck::pod_read_unaligned::<SampleHeader>(header_bytes).source_time_ns;
@@ -219,6 +220,9 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
         Ok(())
     })?;
     require_streams(&args.mcap, &summary, &names)?;
+    if let Some(t) = &summary.truncated {
+        eprintln!("eval recording: warning: {}: {t}", args.mcap.display());
+    }
     let e = score.finish();
     // Issue 19's hand counts and issue 20's touch offsets, as `summary.json` has them.
     let run_figures = log.map(|run| {
@@ -236,6 +240,10 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
             for part in [serde_json::to_value(hand)?, serde_json::to_value(offsets)?] {
                 map.extend(part.as_object().cloned().unwrap_or_default());
             }
+        }
+        if let Some(map) = line.as_object_mut() {
+            let at = summary.truncated.as_ref().map(|t| t.offset);
+            map.insert("truncated_at_byte".into(), at.into());
         }
         println!("{line}");
     } else {

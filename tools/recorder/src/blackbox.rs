@@ -478,14 +478,14 @@ mod tests {
         }
     }
 
-    /// robot/state sequences and the halts of each file, in file-name order.
+    /// robot/state sequences and the halts of each file, in the order of their samples (the
+    /// names may share a millisecond here).
     fn read_files(dir: &Path) -> Vec<(Vec<u64>, String)> {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        let files: Vec<PathBuf> = std::fs::read_dir(dir)
             .unwrap()
             .map(|e| e.unwrap().path())
             .collect();
-        files.sort();
-        files
+        let mut read = files
             .iter()
             .map(|f| {
                 let mut seqs = Vec::new();
@@ -497,7 +497,9 @@ mod tests {
                     .unwrap();
                 (seqs, summary.metadata[BLACKBOX_METADATA]["halts"].clone())
             })
-            .collect()
+            .collect::<Vec<_>>();
+        read.sort_by_key(|(seqs, _)| seqs.first().copied());
+        read
     }
 
     #[test]

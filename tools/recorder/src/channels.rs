@@ -36,15 +36,32 @@ pub fn typed_streams() -> Vec<&'static StreamSpec> {
     out
 }
 
-/// Where the tap's samples go: the continuous recording, the black box, or both.
-pub struct Sinks<'a, W: Write + Seek> {
-    /// The continuous recording.
-    pub recorder: Option<&'a mut Recorder<W>>,
+/// One sample on its way to the writer thread: its stream and its payload in whole 8-byte
+/// words (aligned for every payload).
+pub struct QueuedSample {
+    /// The stream.
+    pub spec: &'static StreamSpec,
+    /// The payload, padded to whole words.
+    pub words: Vec<u64>,
+}
+
+impl QueuedSample {
+    /// The payload bytes.
+    pub fn bytes(&self) -> &[u8] {
+        &bytemuck::cast_slice(&self.words)[..self.spec.payload_bytes]
+    }
+}
+
+/// Where the tap's samples go: the queue to the continuous recording's writer thread, the
+/// black box, or both.
+pub struct Sinks<'a> {
+    /// The continuous recording's queue.
+    pub recording: Option<&'a std::sync::mpsc::SyncSender<QueuedSample>>,
     /// The black box.
     pub blackbox: Option<&'a mut BlackBox>,
 }
 
-impl<W: Write + Seek> Sinks<'_, W> {
+impl Sinks<'_> {
     fn take<T: Recordable>(
         &mut self,
         spec: &'static StreamSpec,
@@ -53,10 +70,16 @@ impl<W: Write + Seek> Sinks<'_, W> {
         if let Some(b) = self.blackbox.as_deref_mut() {
             b.push(spec, sample);
         }
-        match self.recorder.as_deref_mut() {
-            Some(r) => r.record(spec, sample),
-            None => Ok(()),
+        if let Some(queue) = self.recording {
+            let bytes = bytemuck::bytes_of(sample);
+            let mut words = vec![0u64; bytes.len().div_ceil(8)];
+            bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+            // A closed queue: the writer stopped on an error, which it returns when joined.
+            queue
+                .send(QueuedSample { spec, words })
+                .map_err(|_| RecordError::WriterGone)?;
         }
+        Ok(())
     }
 }
 
@@ -116,11 +139,11 @@ fn record_typed<T: Recordable, W: Write + Seek>(
 }
 
 /// A recorded stream of any payload type.
-pub trait AnyChannel<W: Write + Seek> {
+pub trait AnyChannel {
     /// The stream.
     fn spec(&self) -> &'static StreamSpec;
     /// Hands every pending sample to the sinks; returns how many.
-    fn poll(&mut self, now_ns: u64, sinks: &mut Sinks<'_, W>) -> Result<usize, RecordError>;
+    fn poll(&mut self, now_ns: u64, sinks: &mut Sinks<'_>) -> Result<usize, RecordError>;
     /// What the reader counted so far.
     fn counts(&self) -> StreamCounts;
 }
@@ -146,12 +169,12 @@ impl<T: Recordable> Channel<T> {
     }
 }
 
-impl<T: Recordable, W: Write + Seek> AnyChannel<W> for Channel<T> {
+impl<T: Recordable> AnyChannel for Channel<T> {
     fn spec(&self) -> &'static StreamSpec {
         self.reader.spec()
     }
 
-    fn poll(&mut self, now_ns: u64, sinks: &mut Sinks<'_, W>) -> Result<usize, RecordError> {
+    fn poll(&mut self, now_ns: u64, sinks: &mut Sinks<'_>) -> Result<usize, RecordError> {
         let spec = self.reader.spec();
         let mut failed = None;
         let n = self.reader.drain(now_ns, |sample| {
@@ -187,12 +210,12 @@ pub enum ChannelOpenError {
 
 /// Opens a channel for every stream `selected` accepts, in table order, with its raw
 /// channel in `recorder` if there is one.
-pub fn open_channels<W: Write + Seek + 'static>(
+pub fn open_channels<W: Write + Seek>(
     node: &CellNode,
     mut recorder: Option<&mut Recorder<W>>,
     selected: &dyn Fn(&str) -> bool,
-) -> Result<Vec<Box<dyn AnyChannel<W>>>, ChannelOpenError> {
-    let mut out: Vec<Box<dyn AnyChannel<W>>> = Vec::new();
+) -> Result<Vec<Box<dyn AnyChannel>>, ChannelOpenError> {
+    let mut out: Vec<Box<dyn AnyChannel>> = Vec::new();
     macro_rules! open {
         ($h:ident) => {
             if selected(streams::$h.spec.name) {

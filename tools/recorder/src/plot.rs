@@ -6,7 +6,7 @@
 //! tip minus the hole centre in the flank plane, issue 20).
 
 use crate::marks::{draw_marks, Mark, MarkKind, Marks};
-use crate::read::{decode, for_each_raw, require_streams, RecordingReadError};
+use crate::read::{decode, for_each_raw_readable, require_streams, RecordingReadError, Truncation};
 use plotters::prelude::*;
 use shared_types::samples::{ControllerStatus, HoleEvent, HoleWatch, Mode, WorldTruth, JOINTS};
 use shared_types::streams;
@@ -87,6 +87,8 @@ pub struct Figure3 {
     pub marks: Vec<Mark>,
     /// Log time of the first status, t = 0 [ns].
     pub t0_ns: u64,
+    /// Where the recording ends early, if it does (the figure shows what came before).
+    pub truncated: Option<Truncation>,
 }
 
 impl Figure3 {
@@ -170,7 +172,8 @@ pub fn plot_figure3_sized(
     let truth = streams::WORLD_TRUTH.spec.name;
     let mut statuses = Vec::new();
     let mut truths = Vec::new();
-    let summary = for_each_raw::<PlotError>(mcap_path, &|t| t == name || t == truth, |raw| {
+    let wanted = |t: &str| t == name || t == truth;
+    let summary = for_each_raw_readable::<PlotError>(mcap_path, &wanted, |raw| {
         match raw.spec.name == name {
             true => statuses.push((raw.log_time, decode::<ControllerStatus>(&raw))),
             false => truths.push((raw.log_time, decode::<WorldTruth>(&raw))),
@@ -181,6 +184,7 @@ pub fn plot_figure3_sized(
     statuses.sort_by_key(|(t, _)| *t);
     truths.sort_by_key(|(t, _)| *t);
     let mut fig = Figure3::from_statuses(statuses);
+    fig.truncated = summary.truncated;
     fig.offsets_mm = touch_offsets_mm(truths.iter().map(|(_, w)| w));
     fig.add_touches(&truths);
     draw(&fig, png_path, width, height).map_err(|reason| PlotError::Draw {
@@ -473,6 +477,9 @@ fn offsets_panel<DB: DrawingBackend>(
 /// `cell plot`.
 pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
     let fig = plot_figure3_sized(&args.mcap, &args.out, args.width, args.height)?;
+    if let Some(t) = &fig.truncated {
+        eprintln!("cell plot: warning: {}: {t}", args.mcap.display());
+    }
     let bands: Vec<String> = fig.bands.iter().map(Figure3::label).collect();
     let t = |m: &Mark| m.log_time_ns.saturating_sub(fig.t0_ns) as f64 * 1e-9;
     let marks: Vec<serde_json::Value> = fig
@@ -488,7 +495,8 @@ pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
         "{}",
         serde_json::json!({"event": "plot_written", "file": args.out.display().to_string(),
             "statuses": fig.t.len(), "seconds": fig.t.last().copied().unwrap_or(0.0), "bands": bands,
-            "offsets_mm": fig.offsets_mm, "marks": marks})
+            "offsets_mm": fig.offsets_mm, "marks": marks,
+            "truncated_at_byte": fig.truncated.as_ref().map(|t| t.offset)})
     );
     Ok(0)
 }

@@ -115,6 +115,34 @@ pub struct RecordingSummary {
     pub messages: BTreeMap<&'static str, u64>,
     /// Every metadata record, by name.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Where the file ends early, when read with [`for_each_raw_readable`].
+    pub truncated: Option<Truncation>,
+}
+
+/// A file that ends before its end (a tap killed mid-write): what was read before that.
+#[derive(Debug, Clone)]
+pub struct Truncation {
+    /// Bytes read when the end showed.
+    pub offset: u64,
+    /// The reader's words.
+    pub reason: String,
+}
+
+impl std::fmt::Display for Truncation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the file ends mid-record after {} bytes ({}): only the complete chunks before it were read",
+            self.offset, self.reason
+        )
+    }
+}
+
+fn is_truncation(e: &mcap::McapError) -> bool {
+    matches!(
+        e,
+        mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc
+    )
 }
 
 impl RecordingSummary {
@@ -213,7 +241,28 @@ impl Channels {
 pub fn for_each_raw<E: From<RecordingReadError>>(
     path: &Path,
     wanted: &dyn Fn(&str) -> bool,
+    on_raw: impl FnMut(RawSample<'_>) -> Result<(), E>,
+) -> Result<RecordingSummary, E> {
+    read_raw(path, wanted, on_raw, false)
+}
+
+/// As [`for_each_raw`], but a file that ends early (a SIGKILLed tap) is read up to its last
+/// complete chunk and [`RecordingSummary::truncated`] says where it ends; a corrupt one is
+/// still an error. For the readers that analyse what there is (`cell plot`, `cell eval
+/// recording`).
+pub fn for_each_raw_readable<E: From<RecordingReadError>>(
+    path: &Path,
+    wanted: &dyn Fn(&str) -> bool,
+    on_raw: impl FnMut(RawSample<'_>) -> Result<(), E>,
+) -> Result<RecordingSummary, E> {
+    read_raw(path, wanted, on_raw, true)
+}
+
+fn read_raw<E: From<RecordingReadError>>(
+    path: &Path,
+    wanted: &dyn Fn(&str) -> bool,
     mut on_raw: impl FnMut(RawSample<'_>) -> Result<(), E>,
+    readable_part: bool,
 ) -> Result<RecordingSummary, E> {
     let io = |source| {
         E::from(RecordingReadError::Io {
@@ -245,6 +294,16 @@ pub fn for_each_raw<E: From<RecordingReadError>>(
                 hint: hint(&source),
                 source,
             })
+        };
+        let event = match event {
+            Err(e) if readable_part && is_truncation(&e) => {
+                summary.truncated = Some(Truncation {
+                    offset,
+                    reason: e.to_string(),
+                });
+                break;
+            }
+            other => other,
         };
         match event.map_err(mcap_err)? {
             LinearReadEvent::ReadRequest(n) => {

@@ -29,6 +29,9 @@ pub enum RecordError {
     /// The MCAP writer failed (usually the disk: full, gone, unwritable).
     #[error("the MCAP writer failed")]
     Mcap(#[from] mcap::McapError),
+    /// The writer thread stopped (on an error it reports when joined).
+    #[error("the recording's writer thread stopped")]
+    WriterGone,
     /// A stream was recorded without its channel being added first.
     #[error("{0}: no raw channel was added for this stream")]
     UnknownStream(&'static str),

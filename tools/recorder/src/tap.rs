@@ -1,11 +1,14 @@
 //! `cell tap`: a low-priority process that records every stream into MCAP.
 
 use crate::blackbox::{BlackBox, BlackBoxSettings, DumpReport};
-use crate::channels::{open_channels, AnyChannel, ChannelOpenError, Sinks};
+use crate::channels::{
+    open_channels, record_bytes, AnyChannel, ChannelOpenError, QueuedSample, Sinks,
+};
 use crate::recorder::{write_options, FoxgloveSettings, RecordError, Recorder, StreamCounts};
 use cell_runtime::clock::{monotonic_ns, Clock};
 use cell_runtime::node::{CellNode, IpcSettings, NodeCreateError};
 use shared_types::config::CellConfig;
+use shared_types::samples::SampleHeader;
 use shared_types::streams::{self, STREAMS};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -324,16 +327,19 @@ pub fn record(
     let node = CellNode::create("tap", ipc)?;
     let selected = |name: &str| options.streams.contains(&name);
     let mut channels = open_channels(&node, recorder.as_mut(), &selected)?;
+    let writer = recorder.map(start_writer);
     on_ready();
     let start = clock.now_ns();
     let mut next_progress = options.progress.map(|p| start + p.as_nanos() as u64);
     let end = options.duration.map(|d| start + d.as_nanos() as u64);
     let mut dumps = Vec::new();
+    let queue = writer.as_ref().map(|w| &w.queue);
+    let mut stopped_by_writer = false;
     loop {
         let now = clock.now_ns();
-        poll_all(now, &mut channels, &mut recorder, &mut blackbox).map_err(werr)?;
-        if let Some(r) = recorder.as_mut() {
-            r.flush_if_due(now).map_err(werr)?;
+        if poll_all(now, &mut channels, queue, &mut blackbox).is_err() {
+            stopped_by_writer = true;
+            break;
         }
         if let Some(b) = blackbox.as_mut() {
             dumps.extend(b.tick(now, false).into_iter().inspect(report_dump));
@@ -359,16 +365,21 @@ pub fn record(
     }
     // One last drain, so what arrived during the final sleep is kept.
     let now = clock.now_ns();
-    poll_all(now, &mut channels, &mut recorder, &mut blackbox).map_err(werr)?;
+    if !stopped_by_writer {
+        stopped_by_writer = poll_all(now, &mut channels, queue, &mut blackbox).is_err();
+    }
     let counts: Vec<_> = channels
         .iter()
         .map(|c| (c.spec().name, c.counts()))
         .collect();
-    if let Some(r) = recorder {
-        r.finish(&counts).map_err(werr)?;
-    }
     if let Some(b) = blackbox {
         dumps.extend(b.finish(now).into_iter().inspect(report_dump));
+    }
+    if let Some(w) = writer {
+        let recorder = w.join().map_err(werr)?;
+        recorder.finish(&counts).map_err(werr)?;
+    } else if stopped_by_writer {
+        return Err(werr(RecordError::WriterGone));
     }
     Ok(TapSummary {
         counts,
@@ -377,16 +388,52 @@ pub fn record(
     })
 }
 
-type Channels = Vec<Box<dyn AnyChannel<BufWriter<File>>>>;
+type Channels = Vec<Box<dyn AnyChannel>>;
+type FileRecorder = Recorder<BufWriter<File>>;
+
+/// Samples queued to the writer thread at most: a few seconds of every stream, so that the
+/// thread that drains the readers (which only copies) never waits for JPEG, zstd or the disk.
+const QUEUE_SAMPLES: usize = 16_384;
+
+/// The continuous recording's writer thread: JPEG, zstd and the disk, off the thread that
+/// drains the readers. The tap runs at nice 10; a thread that both drained and encoded used
+/// its whole share and, beside a CPU hog, came back to 128-sample buffers too late.
+struct Writer {
+    queue: std::sync::mpsc::SyncSender<QueuedSample>,
+    handle: std::thread::JoinHandle<Result<FileRecorder, RecordError>>,
+}
+
+impl Writer {
+    /// Waits for the queue to be written; returns the recorder to finish.
+    fn join(self) -> Result<FileRecorder, RecordError> {
+        drop(self.queue);
+        self.handle.join().unwrap_or(Err(RecordError::WriterGone))
+    }
+}
+
+fn start_writer(mut recorder: FileRecorder) -> Writer {
+    let (queue, samples) = std::sync::mpsc::sync_channel::<QueuedSample>(QUEUE_SAMPLES);
+    let handle = std::thread::spawn(move || {
+        for s in samples {
+            record_bytes(&mut recorder, s.spec, s.bytes())?;
+            let t = bytemuck::pod_read_unaligned::<SampleHeader>(&s.bytes()[..HEADER_BYTES]);
+            recorder.flush_if_due(t.publish_time_ns)?;
+        }
+        Ok(recorder)
+    });
+    Writer { queue, handle }
+}
+
+const HEADER_BYTES: usize = std::mem::size_of::<SampleHeader>();
 
 fn poll_all(
     now: u64,
     channels: &mut Channels,
-    recorder: &mut Option<Recorder<BufWriter<File>>>,
+    recording: Option<&std::sync::mpsc::SyncSender<QueuedSample>>,
     blackbox: &mut Option<BlackBox>,
 ) -> Result<(), RecordError> {
     let mut sinks = Sinks {
-        recorder: recorder.as_mut(),
+        recording,
         blackbox: blackbox.as_mut(),
     };
     for c in channels.iter_mut() {
