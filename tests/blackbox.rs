@@ -4,7 +4,7 @@
 //! raw camera frames, robot/state at 1 kHz with no gap, and the halt in controller/status.
 //! On simulated time, with the windows shortened in the config to keep the test short.
 
-use cell_integration::{shipped_config, start_scenario, started_pid, Isolation};
+use cell_integration::{shipped_config, signal_camera_in_sa, Isolation};
 use cell_recorder::blackbox::BLACKBOX_METADATA;
 use cell_recorder::read::{decode, for_each_raw};
 use cell_recorder::recorder::RAW_ENCODING;
@@ -32,20 +32,7 @@ fn config_with_short_windows(iso: &Isolation) -> PathBuf {
 fn a_camera_killed_in_sa_leaves_one_black_box_file_around_the_halt() {
     let iso = Isolation::new("blackbox");
     let config = config_with_short_windows(&iso);
-    let mut cell = start_scenario(&iso, "three_screws", &config, &[]);
-    let camera = cell.wait_for(Duration::from_secs(60), "camera start", |l| {
-        started_pid(l)
-            .filter(|(n, _)| n == "camera")
-            .map(|(_, p)| p)
-    });
-    cell.wait_for(Duration::from_secs(300), "SA", |l| {
-        l.contains(" -> SA").then_some(())
-    });
-    // SAFETY: the camera is a child of our child, started for this test.
-    unsafe { libc::kill(camera, libc::SIGKILL) };
-    let halt = cell.wait_for(Duration::from_secs(300), "a fault halt", |l| {
-        l.split("FAULT HALT: ").nth(1).map(str::to_string)
-    });
+    let (mut cell, halt) = signal_camera_in_sa(&iso, &config, libc::SIGKILL);
     assert_eq!(halt, "VisionStale", "{}", cell.seen.join("\n"));
     // The tap's own lines go to the terminal, not through the launcher: watch the directory.
     let dir = iso.dir.path().join("out/blackbox");

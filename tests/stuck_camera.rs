@@ -5,7 +5,7 @@
 //! controller fault-halts with VisionStale once that data is older than the vision/screws
 //! budget, within one tick, and the arm comes to rest with no collision.
 
-use cell_integration::{shipped_config, start_scenario, started_pid, Isolation};
+use cell_integration::{shipped_config, signal_camera_in_sa, Isolation};
 use cell_recorder::read::{decode, for_each_raw};
 use shared_types::config::CellConfig;
 use shared_types::samples::{ControllerStatus, HaltReason, ScrewTable};
@@ -36,20 +36,7 @@ fn a_stuck_camera_in_sa_halts_the_arm_once_its_data_is_older_than_the_budget() {
     let iso = Isolation::new("stuck_cam");
     let config_path = config_with_stuck_switch(&iso);
     let config: CellConfig = cell_runtime::config::load(&config_path).unwrap();
-    let mut cell = start_scenario(&iso, "three_screws", &config_path, &[]);
-    let camera = cell.wait_for(Duration::from_secs(60), "camera start", |l| {
-        started_pid(l)
-            .filter(|(n, _)| n == "camera")
-            .map(|(_, p)| p)
-    });
-    cell.wait_for(Duration::from_secs(300), "SA", |l| {
-        l.contains(" -> SA").then_some(())
-    });
-    // SAFETY: the camera is a child of our child, started for this test.
-    unsafe { libc::kill(camera, libc::SIGUSR1) };
-    let halt = cell.wait_for(Duration::from_secs(300), "a fault halt", |l| {
-        l.split("FAULT HALT: ").nth(1).map(str::to_string)
-    });
+    let (mut cell, halt) = signal_camera_in_sa(&iso, &config_path, libc::SIGUSR1);
     assert_eq!(halt, "VisionStale", "{}", cell.seen.join("\n"));
     // Let the stop bound pass, then end the run so the tap closes the recording.
     std::thread::sleep(Duration::from_secs(3));

@@ -303,6 +303,26 @@ pub fn run_scenario_file(
     }
 }
 
+/// Starts three_screws on `config`, waits for SA, sends `signal` to the camera the launcher
+/// started, and returns the running cell with the reason of the fault halt it then reports.
+pub fn signal_camera_in_sa(iso: &Isolation, config: &Path, signal: i32) -> (Proc, String) {
+    let mut cell = start_scenario(iso, "three_screws", config, &[]);
+    let camera = cell.wait_for(Duration::from_secs(60), "camera start", |l| {
+        started_pid(l)
+            .filter(|(n, _)| n == "camera")
+            .map(|(_, p)| p)
+    });
+    cell.wait_for(Duration::from_secs(300), "SA", |l| {
+        l.contains(" -> SA").then_some(())
+    });
+    // SAFETY: the camera is a child of our child, started for this test.
+    unsafe { libc::kill(camera, signal) };
+    let halt = cell.wait_for(Duration::from_secs(300), "a fault halt", |l| {
+        l.split("FAULT HALT: ").nth(1).map(str::to_string)
+    });
+    (cell, halt)
+}
+
 /// The pid in a launcher line `started NAME (pid N)`, if the line is one.
 pub fn started_pid(line: &str) -> Option<(String, i32)> {
     let rest = line.split("started ").nth(1)?;
