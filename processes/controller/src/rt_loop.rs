@@ -25,7 +25,7 @@ pub struct InputPorts {
     pub mode: Latest<SupervisorMode>,
     /// vision/screws.
     pub screws: Latest<ScrewTable>,
-    /// kinect/skeleton (its freshness only).
+    /// kinect/skeleton (only whether it is fresh: publish and capture time within budget).
     pub skeleton: Latest<KinectSkeleton>,
     /// operator/rearm.
     pub rearm: Latest<RearmRequest>,
@@ -178,7 +178,7 @@ pub fn run_tick(
         terminate,
         overrun,
     } = tick;
-    let skeleton_fresh = ports.skeleton.poll(now_ns).is_fresh();
+    let skeleton = ports.skeleton.poll(now_ns);
     let rearm = ports.rearm.poll(now_ns);
     let state = ports.state.poll(now_ns);
     let mode = ports.mode.poll(now_ns);
@@ -191,7 +191,8 @@ pub fn run_tick(
         state: input(&ports.state, state, now_ns),
         mode: input(&ports.mode, mode, now_ns),
         screws: input(&ports.screws, screws, now_ns),
-        skeleton_fresh,
+        // Its data age too: a stuck Kinect behind a live driver halts HA like a dead one.
+        skeleton_fresh: matches!(input(&ports.skeleton, skeleton, now_ns), Input::Fresh(_)),
         critical,
         rearm_requests,
         rearm: input(&ports.rearm, rearm, now_ns),

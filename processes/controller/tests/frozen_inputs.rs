@@ -140,6 +140,11 @@ impl Armed {
 
     /// The peers publish (state at the last command, HA, a skeleton), then one tick runs.
     fn tick(&mut self) {
+        self.tick_with_skeleton_captured_at(monotonic_ns());
+    }
+
+    /// As [`Armed::tick`], with the skeleton's capture (source) time given.
+    fn tick_with_skeleton_captured_at(&mut self, capture_ns: u64) {
         let now = monotonic_ns();
         let (q0, _, _) = cell_controller::bench::bench_scene();
         let q = match self.out.time_ns {
@@ -155,7 +160,7 @@ impl Armed {
             .unwrap();
         self.mode_out.publish(now, ha).unwrap();
         self.skeleton_out
-            .publish(now, |s| *s = bytemuck::Zeroable::zeroed())
+            .publish(capture_ns, |s| *s = bytemuck::Zeroable::zeroed())
             .unwrap();
         self.run();
     }
@@ -218,6 +223,37 @@ fn a_restarted_skeleton_publisher_latches() {
     std::thread::sleep(std::time::Duration::from_nanos(quiet));
     a.tick();
     assert_eq!(a.cell.latch(), Some(HaltReason::PublisherRestarted));
+}
+
+/// Issue 14, the stuck Kinect: in HA the skeleton keeps arriving, fresh on the wire, but its
+/// capture time stands still (a driver republishing its last frame). Once that data is older
+/// than the skeleton budget the controller latches KinectStale, as it would for a dead Kinect.
+#[test]
+fn a_stuck_skeleton_in_ha_latches_once_its_data_is_older_than_the_budget() {
+    let mut a = Armed::new("sk");
+    a.tick();
+    let budget_ns = a.ports.skeleton.budget_ns().unwrap();
+    let stuck_at = monotonic_ns();
+    let latched_at = loop {
+        a.tick_with_skeleton_captured_at(stuck_at);
+        let now = monotonic_ns();
+        if let Some(reason) = a.cell.latch() {
+            assert_eq!(reason, HaltReason::KinectStale);
+            break now;
+        }
+        // A machine pause (NOTES section 8) is far below this slack.
+        assert!(now - stuck_at < budget_ns + 500_000_000, "no halt");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    let age_ms = (latched_at - stuck_at) as f64 * 1e-6;
+    println!(
+        "stuck skeleton latched KinectStale at a data age of {age_ms:.1} ms (budget {} ms)",
+        budget_ns / 1_000_000
+    );
+    assert!(
+        latched_at - stuck_at > budget_ns,
+        "latched before the budget: {age_ms} ms"
+    );
 }
 
 /// Path 6: a robot state flagged replayed latches `ReplayedInput` and is counted, with the
