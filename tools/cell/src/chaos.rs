@@ -42,8 +42,8 @@ pub struct ChaosArgs {
     /// The simulated cell to torment.
     #[arg(long, default_value = "deploy/scenarios/three_screws.toml")]
     scenario: PathBuf,
-    /// Faults to inject.
-    #[arg(long, default_value_t = 20)]
+    /// Faults to inject (at least 1).
+    #[arg(long, default_value_t = 20, value_parser = at_least_one_fault)]
     faults: usize,
     /// Where chaos.json and chaos.png go.
     #[arg(long)]
@@ -111,6 +111,15 @@ struct Fault {
     target: &'static str,
     /// The stream that goes bad.
     stream: &'static StreamSpec,
+}
+
+/// `--faults`: a campaign of no faults would report success having shown nothing.
+fn at_least_one_fault(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(0) => Err("0 faults would show nothing; give at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("{text:?} is not a count of faults: {e}")),
+    }
 }
 
 /// The faults that are critical in `mode`.
