@@ -698,6 +698,10 @@ pub struct CellConfig {
     pub recorder: RecorderConfig,
 }
 
+/// The JPEG qualities the recorder takes: below 30 the 8x8 blocks blur an 8 mm hole's rim
+/// by several pixels.
+pub const JPEG_QUALITY: std::ops::RangeInclusive<u8> = 30..=100;
+
 /// `[recorder]`: how `cell tap` records (issue 13).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
@@ -724,12 +728,11 @@ impl Default for RecorderConfig {
 
 impl CheckConfig for RecorderConfig {
     fn check(&self, key: &str) -> Result<(), ConfigError> {
-        // Below 30 the 8x8 blocks blur an 8 mm hole's rim by several pixels.
         check_number(
             &join(key, "jpeg_quality"),
             self.jpeg_quality.into(),
-            30.0,
-            100.0,
+            (*JPEG_QUALITY.start()).into(),
+            (*JPEG_QUALITY.end()).into(),
         )?;
         // Above a minute the ring (every raw frame) takes gigabytes.
         check_number(

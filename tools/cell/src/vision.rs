@@ -135,8 +135,21 @@ pub struct EvalRecordingArgs {
     plot: Option<PathBuf>,
     /// Send every frame through JPEG at this quality (30..100) before scoring: what screw
     /// vision sees on a compressed recording, measured on the raw frames of the same run.
-    #[arg(long, value_name = "Q", value_parser = clap::value_parser!(u8).range(30..=100))]
+    #[arg(long, value_name = "Q", value_parser = jpeg_quality)]
     jpeg_quality: Option<u8>,
+}
+
+/// `--jpeg-quality`: within the recorder's range (`shared_types::config::JPEG_QUALITY`).
+fn jpeg_quality(text: &str) -> Result<u8, String> {
+    let range = shared_types::config::JPEG_QUALITY;
+    match text.parse::<u8>() {
+        Ok(q) if range.contains(&q) => Ok(q),
+        _ => Err(format!(
+            "{text:?} is not a JPEG quality from {} to {}",
+            range.start(),
+            range.end()
+        )),
+    }
 }
 
 /// Re-runs screw vision on a recording and scores it; exit code 1 on a missed or false

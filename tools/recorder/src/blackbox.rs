@@ -296,9 +296,8 @@ impl BlackBox {
             // A halt whose after window ran past this file: a second file from here on
             // (when the tap stops, the first file already lists it and holds all there is).
             let pending = std::mem::take(&mut self.pending);
-            if let (Some(last), false) = (pending.last(), force) {
-                let end = last.t_ns + self.settings.after_ns;
-                self.open_dump(pending.clone(), now_ns, end);
+            if let (Some(end), false) = (pending.last().map(|h| h.t_ns), force) {
+                self.open_dump(pending, now_ns, end + self.settings.after_ns);
             }
         }
         self.reports.try_iter().collect()

@@ -7,7 +7,7 @@ use crate::channels::{
 use crate::recorder::{write_options, FoxgloveSettings, RecordError, Recorder, StreamCounts};
 use cell_runtime::clock::{monotonic_ns, Clock};
 use cell_runtime::node::{CellNode, IpcSettings, NodeCreateError};
-use shared_types::config::CellConfig;
+use shared_types::config::{CellConfig, JPEG_QUALITY};
 use shared_types::samples::SampleHeader;
 use shared_types::streams::{self, STREAMS};
 use std::collections::BTreeMap;
@@ -179,10 +179,10 @@ fn positive(flag: &'static str, value: f64) -> Result<f64, TapError> {
 fn jpeg_quality(flag: Option<u8>, config: &CellConfig) -> Result<u8, TapError> {
     match flag {
         None => Ok(config.recorder.jpeg_quality),
-        Some(q @ 30..=100) => Ok(q),
+        Some(q) if JPEG_QUALITY.contains(&q) => Ok(q),
         Some(q) => Err(TapError::BadNumber {
             flag: "--jpeg-quality",
-            what: "from 30 to 100",
+            what: "from 30 to 100 (shared_types::config::JPEG_QUALITY)",
             value: q.into(),
         }),
     }
