@@ -357,7 +357,10 @@ pub fn camera_channel_metadata(jpeg_quality: u8, raw_frames: bool) -> BTreeMap<S
         false => "none",
     };
     BTreeMap::from([
-        ("stream".to_string(), "camera/image".to_string()),
+        (
+            "stream".to_string(),
+            shared_types::streams::CAMERA_IMAGE.spec.name.to_string(),
+        ),
         ("format".to_string(), "jpeg".to_string()),
         ("jpeg_quality".to_string(), jpeg_quality.to_string()),
         ("raw_frames".to_string(), raw.to_string()),
@@ -365,14 +368,11 @@ pub fn camera_channel_metadata(jpeg_quality: u8, raw_frames: bool) -> BTreeMap<S
             "frame_fields".to_string(),
             format!(
                 "robotcell: the rest of {} (header, q_at_capture, width, height, encoding, stride)",
-                CAMERA_FRAME_TYPE
+                crate::layout::CAMERA_IMAGE.type_name
             ),
         ),
     ])
 }
-
-/// The payload type the camera channel's frames rebuild.
-pub const CAMERA_FRAME_TYPE: &str = "robotcell.CameraImage.v2";
 
 /// `foxglove.CompressedImage` around the JPEG of `image`, in the camera frame, stamped with
 /// its capture time. `robotcell` holds the rest of the frame, so that `cell replay` and
