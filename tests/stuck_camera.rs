@@ -3,7 +3,7 @@
 //! keeps publishing fresh tables of that old image, so only the age of the data behind them
 //! (their source time, the image's capture time) shows the fault. On simulated time the
 //! controller fault-halts with VisionStale once that data is older than the vision/screws
-//! budget, within one tick, and the arm comes to rest with no collision.
+//! data-age budget of the stream table, within one tick, and the arm comes to rest with no collision.
 
 use cell_integration::{shipped_config, signal_camera_in_sa, Isolation};
 use cell_recorder::read::{decode, for_each_raw};
@@ -74,12 +74,12 @@ fn a_stuck_camera_in_sa_halts_the_arm_once_its_data_is_older_than_the_budget() {
     .unwrap();
     let halted_at = halted_at.expect("controller/status shows the VisionStale latch");
     let budget = config
-        .staleness_budget_ns(streams::VISION_SCREWS.spec)
+        .data_age_budget_ns(streams::VISION_SCREWS.spec)
         .unwrap();
     let tick = (1e9 / config.controller.rate_hz) as u64;
     let data_age = halted_at - newest_capture;
     println!(
-        "halt {:.1} ms after the stuck image's capture (budget {} ms); vision republished it {repeats} times before the halt; q_dot at halt {q_dot_at_halt:?}",
+        "halt {:.1} ms after the stuck image's capture (data-age budget {} ms); vision republished it {repeats} times before the halt; q_dot at halt {q_dot_at_halt:?}",
         data_age as f64 / 1e6,
         budget / 1_000_000
     );

@@ -207,6 +207,10 @@ pub fn check_ipc_prefix(key: &str, prefix: &str) -> Result<(), ConfigError> {
 pub struct StreamTuning {
     /// Staleness budget [ms], replacing the table's default.
     pub staleness_budget_ms: f64,
+    /// Data-age budget [ms], replacing the table's default. Left out, it moves with the
+    /// staleness budget: the tuned budget plus the table's margin between the two.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data_age_budget_ms: Option<f64>,
 }
 
 /// `[camera]`: the pinhole intrinsics the perception processes assume (coarse, like E_T_C).
@@ -866,6 +870,16 @@ impl CheckConfig for CellConfig {
             let period_ms = 1e3 / spec.rate_hz;
             let budget_key = join(&skey, "staleness_budget_ms");
             check_number(&budget_key, tuning.staleness_budget_ms, period_ms, 10_000.0)?;
+            if let Some(age) = tuning.data_age_budget_ms {
+                let age_key = join(&skey, "data_age_budget_ms");
+                if !spec.carries_sensor_time {
+                    return Err(ConfigError::new(
+                        age_key,
+                        "this stream's source time is its publish time; it has no data age",
+                    ));
+                }
+                check_number(&age_key, age, tuning.staleness_budget_ms, 10_000.0)?;
+            }
         }
         self.camera.check(&join(key, "camera"))?;
         self.calibration.check(&join(key, "calibration"))?;
@@ -888,6 +902,21 @@ impl CellConfig {
             Some(t) => Some((t.staleness_budget_ms * 1e6).round() as u64),
             None => spec.staleness_budget_ns(),
         }
+    }
+
+    /// The data-age budget of a stream [ns]: the config's, else the table's default moved by
+    /// as much as the config moved the staleness budget. `None` for a stream without one.
+    pub fn data_age_budget_ns(&self, spec: &streams::StreamSpec) -> Option<u64> {
+        let table = spec.data_age_budget_ms?;
+        let ms = match self.streams.get(spec.name) {
+            Some(StreamTuning {
+                data_age_budget_ms: Some(age),
+                ..
+            }) => *age,
+            Some(t) => t.staleness_budget_ms + (table - spec.staleness_budget_ms.unwrap_or(0.0)),
+            None => table,
+        };
+        Some((ms * 1e6).round() as u64)
     }
 }
 
@@ -939,6 +968,45 @@ mod tests {
         );
         assert!(check_number("k", 3.0, 1.0, 2.0).is_err());
         assert!(check_number("k", 1.5, 1.0, 2.0).is_ok());
+    }
+
+    #[test]
+    fn a_data_age_budget_is_the_configs_or_moves_with_the_tuned_staleness_budget() {
+        let text = include_str!("../../deploy/config/cell.toml");
+        let mut config: CellConfig = toml::from_str(text).unwrap();
+        let (skeleton, mode) = (streams::KINECT_SKELETON.spec, streams::SUPERVISOR_MODE.spec);
+        let table = skeleton.data_age_budget_ns();
+        assert_eq!(config.data_age_budget_ns(skeleton), table);
+        assert_eq!(config.data_age_budget_ns(mode), None, "no sensor time");
+        let tuned = |staleness_budget_ms, data_age_budget_ms| StreamTuning {
+            staleness_budget_ms,
+            data_age_budget_ms,
+        };
+        let margin_ms = skeleton.data_age_budget_ms.unwrap() - 200.0;
+        config
+            .streams
+            .insert(skeleton.name.into(), tuned(100.0, None));
+        let moved = ((100.0 + margin_ms) * 1e6) as u64;
+        assert_eq!(config.data_age_budget_ns(skeleton), Some(moved));
+        config
+            .streams
+            .insert(skeleton.name.into(), tuned(100.0, Some(150.0)));
+        assert_eq!(config.data_age_budget_ns(skeleton), Some(150_000_000));
+        assert!(config.check("").is_ok());
+        config
+            .streams
+            .insert(skeleton.name.into(), tuned(100.0, Some(50.0)));
+        let e = config.check("").unwrap_err();
+        assert!(e.key.ends_with("data_age_budget_ms"), "{e}");
+        config
+            .streams
+            .insert(mode.name.into(), tuned(100.0, Some(150.0)));
+        config.streams.remove(skeleton.name);
+        assert!(config
+            .check("")
+            .unwrap_err()
+            .problem
+            .contains("no data age"));
     }
 
     #[test]

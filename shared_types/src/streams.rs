@@ -49,6 +49,11 @@ pub struct StreamSpec {
     /// measurement, a camera or Kinect frame, or the frame a table was computed from), so
     /// the age of the data behind a sample can be told apart from the sample's own age.
     pub carries_sensor_time: bool,
+    /// Default data-age budget [ms]: how old the data behind the newest sample (now minus its
+    /// `source_time_ns`) may be before the stream counts as stale, beside the staleness
+    /// budget on its publish time. `None` where the source time is the publish time, or no
+    /// reader halts. A stuck sensor behind a live publisher trips it (issue 14).
+    pub data_age_budget_ms: Option<f64>,
     /// Whether each sample also fires the paired event service, for readers that sleep until
     /// data arrives. 1 kHz streams do not: their readers run on their own clocks, and the
     /// controller must not make a syscall per sample.
@@ -71,6 +76,19 @@ impl StreamSpec {
     /// The default staleness budget [ns], if any.
     pub fn staleness_budget_ns(&self) -> Option<u64> {
         self.staleness_budget_ms.map(|ms| (ms * 1e6).round() as u64)
+    }
+    /// The default data-age budget [ns], if any.
+    pub fn data_age_budget_ns(&self) -> Option<u64> {
+        self.data_age_budget_ms.map(|ms| (ms * 1e6).round() as u64)
+    }
+    /// Whether the controller halts when this stream fails while the supervisor asks for
+    /// `mode` (`None`: no mode known, as before the first supervisor/mode sample).
+    pub fn halts_in(&self, mode: Option<Mode>) -> bool {
+        match self.criticality {
+            Criticality::Critical => true,
+            Criticality::WhileIn(modes) => mode.is_some_and(|m| modes.contains(&m)),
+            Criticality::Informational => false,
+        }
     }
 }
 
@@ -105,10 +123,12 @@ fn type_name_of<T: ZeroCopySend>() -> &'static str {
 
 macro_rules! spec {
     (@sensor) => { false };
-    (@sensor sensor_time) => { true };
+    (@sensor $age:expr) => { true };
+    (@age) => { None };
+    (@age $age:expr) => { $age };
     ($name:literal, $t:ty, rate $rate:expr, budget $budget:expr, $crit:expr,
      by $publisher:literal, to [$($reader:literal),*], buffer $buffer:expr
-     $(, $sensor:ident)?) => {
+     $(, sensor_time data_age $age:expr)?) => {
         StreamSpec {
             name: $name,
             payload: stringify!($t),
@@ -120,7 +140,8 @@ macro_rules! spec {
             publisher: $publisher,
             readers: &[$($reader),*],
             buffer: $buffer,
-            carries_sensor_time: spec!(@sensor $($sensor)?),
+            carries_sensor_time: spec!(@sensor $($age)?),
+            data_age_budget_ms: spec!(@age $($age)?),
             wakes_readers: $rate <= 100.0,
         }
     };
@@ -131,22 +152,30 @@ macro_rules! spec {
 // 12.5 ms (SCHED_FIFO publisher), supervisor/mode's 54.5 ms, vision/screws' 85 ms and
 // kinect/skeleton's 71 ms (SCHED_OTHER publishers). Each default is about twice the worst gap
 // or more; a PREEMPT_RT cell PC may tune them down in cell.toml.
+// Data-age budgets (now minus the sensor's capture time, issue 14) are about twice the worst
+// data age a reader met just before the next sample arrived, in a real-time run of the cell
+// with the tap (README, "Budgets"): robot/state 10.9 ms, kinect/skeleton 117.3 ms (the
+// Kinect's own 50 ms latency included), vision/screws 91.5 ms (exposure, read-out and
+// processing included); never below the staleness budget.
+const DATA_AGE_ROBOT_STATE_MS: Option<f64> = Some(40.0);
+const DATA_AGE_SKELETON_MS: Option<f64> = Some(240.0);
+const DATA_AGE_SCREWS_MS: Option<f64> = Some(200.0);
 // Buffers cover at least 100 ms of samples, so a reader that drains at 10 Hz drops nothing.
 const ROBOT_STATE_SPEC: StreamSpec = spec!("robot/state", RobotState, rate 1000.0,
     budget Some(40.0), Criticality::Critical,
-    by "world_sim", to ["controller", "camera", "screw_vision"], buffer 128, sensor_time);
+    by "world_sim", to ["controller", "camera", "screw_vision"], buffer 128, sensor_time data_age DATA_AGE_ROBOT_STATE_MS);
 const ROBOT_COMMAND_SPEC: StreamSpec = spec!("robot/command", RobotCommand, rate 1000.0,
     budget Some(60.0), Criticality::Informational,
     by "controller", to ["world_sim"], buffer 128);
 const CAMERA_IMAGE_SPEC: StreamSpec = spec!("camera/image", CameraImage, rate 30.0,
     budget None, Criticality::Informational,
-    by "camera", to ["screw_vision"], buffer 4, sensor_time);
+    by "camera", to ["screw_vision"], buffer 4, sensor_time data_age None);
 const KINECT_SKELETON_SPEC: StreamSpec = spec!("kinect/skeleton", KinectSkeleton, rate 30.0,
     budget Some(200.0), Criticality::WhileIn(&[Mode::HandApproach]),
-    by "kinect", to ["supervisor", "controller"], buffer 8, sensor_time);
+    by "kinect", to ["supervisor", "controller"], buffer 8, sensor_time data_age DATA_AGE_SKELETON_MS);
 const VISION_SCREWS_SPEC: StreamSpec = spec!("vision/screws", ScrewTable, rate 30.0,
     budget Some(200.0), Criticality::WhileIn(&[Mode::ScrewApproach]),
-    by "screw_vision", to ["supervisor", "controller"], buffer 8, sensor_time);
+    by "screw_vision", to ["supervisor", "controller"], buffer 8, sensor_time data_age DATA_AGE_SCREWS_MS);
 const SUPERVISOR_MODE_SPEC: StreamSpec = spec!("supervisor/mode", SupervisorMode, rate 100.0,
     budget Some(120.0), Criticality::Critical,
     by "supervisor", to ["controller"], buffer 16);
@@ -212,22 +241,21 @@ fn criticality_cell(c: Criticality) -> String {
 /// The table as Markdown, as `cell check` prints it and the README embeds it.
 pub fn markdown_table() -> String {
     let mut out = String::from(
-        "| stream | payload | bytes | publisher | rate (Hz) | read by | staleness budget (ms) | halts the controller |\n\
-         |---|---|---|---|---|---|---|---|\n",
+        "| stream | payload | bytes | publisher | rate (Hz) | read by | staleness budget (ms) | data-age budget (ms) | halts the controller |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     for s in STREAMS {
-        let budget = s
-            .staleness_budget_ms
-            .map_or("-".to_string(), |b| format!("{b}"));
+        let ms = |b: Option<f64>| b.map_or("-".to_string(), |b| format!("{b}"));
         out.push_str(&format!(
-            "| {} | `{}` | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | `{}` | {} | {} | {} | {} | {} | {} | {} |\n",
             s.name,
             (s.type_name)(),
             s.payload_bytes,
             s.publisher,
             s.rate_hz,
             s.readers.join(", "),
-            budget,
+            ms(s.staleness_budget_ms),
+            ms(s.data_age_budget_ms),
             criticality_cell(s.criticality),
         ));
     }
@@ -278,6 +306,23 @@ mod tests {
                 "{}",
                 s.name
             );
+        }
+    }
+
+    #[test]
+    fn data_age_budgets_belong_to_sensor_streams_and_cover_their_staleness_budget() {
+        for s in STREAMS {
+            if let Some(age) = s.data_age_budget_ms {
+                assert!(s.carries_sensor_time, "{}", s.name);
+                assert!(
+                    age >= s.staleness_budget_ms.unwrap_or(f64::INFINITY),
+                    "{}",
+                    s.name
+                );
+            }
+            if s.carries_sensor_time && s.criticality != Criticality::Informational {
+                assert!(s.data_age_budget_ms.is_some(), "{}", s.name);
+            }
         }
     }
 

@@ -45,7 +45,7 @@ pub struct Args {
     pub rate: f64,
     /// Fault injection for safety tests: on SIGUSR1 the camera becomes a stuck sensor. It
     /// stays alive and keeps publishing, but every frame is the next one it captured, with
-    /// that frame's capture time and q.
+    /// that frame's capture time and q. The next SIGUSR1 ends it.
     #[arg(long)]
     pub stuck_on_sigusr1: bool,
 }

@@ -45,9 +45,7 @@ struct StuckFrame {
 
 impl StuckFrame {
     fn hold(&mut self, image: &CameraImage, capture_ns: u64) {
-        tracing::warn!(
-            "SIGUSR1: stuck sensor from now on: repeating the frame captured at {capture_ns} ns"
-        );
+        tracing::warn!("stuck: repeating the frame captured at {capture_ns} ns");
         let mut copy: Box<CameraImage> = bytemuck::zeroed_box();
         // Byte copies: a 786 KB frame never passes through the stack (NOTES section 4).
         bytemuck::bytes_of_mut(copy.as_mut()).copy_from_slice(bytemuck::bytes_of(image));
@@ -95,10 +93,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         true => (config.sim.camera_latency_ms * 1e6).round() as u64,
         false => 0,
     };
-    let stuck_signal = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    if args.stuck_on_sigusr1 {
-        signal_hook::flag::register(signal_hook::consts::SIGUSR1, stuck_signal.clone())?;
-    }
+    let mut stuck_switch = cell_runtime::signals::StuckSwitch::install(args.stuck_on_sigusr1)?;
     let mut stuck = StuckFrame::default();
     let mut timer = source.paced_by_caller().then(|| Ticker::new(period));
     let (mut counters, mut warn) = (FrameCounters::default(), RateLimit::new(1_000_000_000));
@@ -110,6 +105,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         let Some(capture_ns) = source.grab(&now_ns)? else {
             break;
         };
+        let stuck_now = stuck_switch.stuck();
+        if !stuck_now {
+            stuck.frame = None;
+        }
         if let Some(frame) = &stuck.frame {
             let sent = images.publish(stuck.capture_ns, |image| {
                 bytemuck::bytes_of_mut(image).copy_from_slice(bytemuck::bytes_of(frame.as_ref()))
@@ -155,7 +154,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 (IMAGE_WIDTH as u32, IMAGE_HEIGHT as u32, IMAGE_WIDTH as u32);
             image.encoding = encoding::MONO8;
             source.write(&mut image.pixels);
-            if stuck_signal.load(std::sync::atomic::Ordering::Relaxed) {
+            if stuck_now {
                 stuck.hold(image, capture_ns);
             }
         });

@@ -24,6 +24,7 @@ use shared_types::samples::{
     command_flags, header_flags, robot_status, ControllerStatus, HaltReason, HoleState, Mode,
     RearmRequest, Refusal, RobotCommand, RobotState, ScrewTable, SupervisorMode,
 };
+use shared_types::streams::{self, StreamSpec};
 
 /// A sample with its freshness, as the reader judged it against the stream's budget.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,8 +85,15 @@ pub struct CriticalCounts {
     /// Samples rejected (invalid, out of order) plus changes of publisher: a stream of the
     /// cell has one publisher, so a second one is a fault.
     pub rejected: u64,
-    /// New publishers after the old one went quiet: a restart is never adopted in silence.
+    /// New publishers after the old one went quiet on robot/state or supervisor/mode: a
+    /// restart is never adopted in silence.
     pub restarts: u64,
+    /// The same on vision/screws and kinect/skeleton: latched only while the mode asked for
+    /// needs the stream (a screw vision restarted in HA is adopted, counted, and the cell
+    /// goes on, issue 14).
+    pub screws_restarts: u64,
+    /// See `screws_restarts`.
+    pub skeleton_restarts: u64,
     /// Samples flagged replayed.
     pub replayed: u64,
 }
@@ -252,7 +260,20 @@ impl CellController {
         if now.rejected > seen.rejected {
             return Some(HaltReason::InvalidInput);
         }
-        if now.restarts > seen.restarts {
+        let asked = input.mode.any().and_then(|m| Mode::from_wire(m.mode));
+        let restarted = |n: u64, s: u64, spec: &StreamSpec| n > s && spec.halts_in(asked);
+        if now.restarts > seen.restarts
+            || restarted(
+                now.screws_restarts,
+                seen.screws_restarts,
+                streams::VISION_SCREWS.spec,
+            )
+            || restarted(
+                now.skeleton_restarts,
+                seen.skeleton_restarts,
+                streams::KINECT_SKELETON.spec,
+            )
+        {
             return Some(HaltReason::PublisherRestarted);
         }
         let Some(state) = input.state.fresh() else {
@@ -979,6 +1000,29 @@ mod tests {
         w.critical.rejected += 1;
         let (_, st) = tick(&mut c, &inputs(&w));
         assert_eq!(st.halt_reason, HaltReason::InvalidInput as u32);
+    }
+
+    #[test]
+    fn a_restart_of_a_stream_the_mode_does_not_need_is_adopted_and_latches_where_it_does() {
+        // HA: screw vision restarted is adopted, the skeleton restarted latches.
+        let (mut c, mut w) = armed();
+        run(&mut c, &mut w, 10);
+        w.critical.screws_restarts += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_latched, 0, "a vision restart in HA latched");
+        w.critical.skeleton_restarts += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_reason, HaltReason::PublisherRestarted as u32);
+        // SA: the other way round.
+        let (mut c, mut w) = armed();
+        w.mode.mode = Mode::ScrewApproach as u32;
+        run(&mut c, &mut w, 10);
+        w.critical.skeleton_restarts += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_ne!(st.halt_reason, HaltReason::PublisherRestarted as u32);
+        w.critical.screws_restarts += 1;
+        let (_, st) = tick(&mut c, &inputs(&w));
+        assert_eq!(st.halt_reason, HaltReason::PublisherRestarted as u32);
     }
 
     #[test]

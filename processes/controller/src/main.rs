@@ -53,17 +53,24 @@ struct Shared {
 
 fn open_inputs(node: &CellNode, config: &CellConfig) -> Result<InputPorts> {
     let budget = |spec| config.staleness_budget_ns(spec);
+    let data_age = |spec| config.data_age_budget_ns(spec);
     Ok(InputPorts {
-        state: node.latest(&streams::ROBOT_STATE, budget(streams::ROBOT_STATE.spec))?,
+        state: node
+            .latest(&streams::ROBOT_STATE, budget(streams::ROBOT_STATE.spec))?
+            .judging_data_age(data_age(streams::ROBOT_STATE.spec)),
         mode: node.latest(
             &streams::SUPERVISOR_MODE,
             budget(streams::SUPERVISOR_MODE.spec),
         )?,
-        screws: node.latest(&streams::VISION_SCREWS, budget(streams::VISION_SCREWS.spec))?,
-        skeleton: node.latest(
-            &streams::KINECT_SKELETON,
-            budget(streams::KINECT_SKELETON.spec),
-        )?,
+        screws: node
+            .latest(&streams::VISION_SCREWS, budget(streams::VISION_SCREWS.spec))?
+            .judging_data_age(data_age(streams::VISION_SCREWS.spec)),
+        skeleton: node
+            .latest(
+                &streams::KINECT_SKELETON,
+                budget(streams::KINECT_SKELETON.spec),
+            )?
+            .judging_data_age(data_age(streams::KINECT_SKELETON.spec)),
         rearm: node.latest(
             &streams::OPERATOR_REARM,
             budget(streams::OPERATOR_REARM.spec),

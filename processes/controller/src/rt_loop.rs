@@ -112,8 +112,8 @@ impl LoopStats {
     }
 }
 
-/// A sample with its freshness. Fresh means both its transport (publish time) and its data
-/// (source time) are within the budget: a publisher that keeps republishing its last sample,
+/// A sample with its freshness. Fresh means both its transport (publish time) is within the
+/// staleness budget and its data (source time) within the data-age budget: a publisher that keeps republishing its last sample,
 /// or a stuck sensor behind a live driver, goes stale like a dead one.
 fn input<T: Payload>(reader: &Latest<T>, freshness: Freshness, now_ns: u64) -> Input<&T> {
     let Some(sample) = reader.sample() else {
@@ -123,7 +123,7 @@ fn input<T: Payload>(reader: &Latest<T>, freshness: Freshness, now_ns: u64) -> I
         Freshness::NoData => Input::Missing,
         Freshness::Fresh { .. } => {
             let source_age = now_ns.saturating_sub(sample.header().source_time_ns);
-            match reader.budget_ns() {
+            match reader.data_age_budget_ns() {
                 Some(budget) if source_age > budget => Input::Stale(sample),
                 _ => Input::Fresh(sample),
             }
@@ -132,22 +132,21 @@ fn input<T: Payload>(reader: &Latest<T>, freshness: Freshness, now_ns: u64) -> I
     }
 }
 
-/// Adds what `reader` counted to `counts`.
-fn count<T: Payload>(counts: &mut CriticalCounts, reader: &Latest<T>) {
+/// Adds what `reader` counted to `counts`; returns its publisher restarts.
+fn count<T: Payload>(counts: &mut CriticalCounts, reader: &Latest<T>) -> u64 {
     let c = reader.counters();
     counts.rejected += c.invalid + c.out_of_order + c.publisher_changes;
-    counts.restarts += c.publisher_restarts;
     counts.replayed += c.replayed;
+    c.publisher_restarts
 }
 
 /// The counts of every critical input: robot/state, supervisor/mode, vision/screws and
 /// kinect/skeleton.
 fn critical_counts(ports: &InputPorts) -> CriticalCounts {
     let mut counts = CriticalCounts::default();
-    count(&mut counts, &ports.state);
-    count(&mut counts, &ports.mode);
-    count(&mut counts, &ports.screws);
-    count(&mut counts, &ports.skeleton);
+    counts.restarts = count(&mut counts, &ports.state) + count(&mut counts, &ports.mode);
+    counts.screws_restarts = count(&mut counts, &ports.screws);
+    counts.skeleton_restarts = count(&mut counts, &ports.skeleton);
     counts
 }
 

@@ -112,9 +112,11 @@ impl Armed {
                 .latest(&streams::SUPERVISOR_MODE, Some(second))
                 .unwrap(),
             screws: node.latest(&streams::VISION_SCREWS, None).unwrap(),
+            // A data-age budget apart from the staleness budget, as the table gives one.
             skeleton: node
                 .latest(&streams::KINECT_SKELETON, Some(second))
-                .unwrap(),
+                .unwrap()
+                .judging_data_age(Some(second + second / 4)),
             rearm: node.latest(&streams::OPERATOR_REARM, None).unwrap(),
         };
         let mut armed = Armed {
@@ -232,7 +234,8 @@ fn a_restarted_skeleton_publisher_latches() {
 fn a_stuck_skeleton_in_ha_latches_once_its_data_is_older_than_the_budget() {
     let mut a = Armed::new("sk");
     a.tick();
-    let budget_ns = a.ports.skeleton.budget_ns().unwrap();
+    let budget_ns = a.ports.skeleton.data_age_budget_ns().unwrap();
+    assert!(budget_ns > a.ports.skeleton.budget_ns().unwrap());
     let stuck_at = monotonic_ns();
     let latched_at = loop {
         a.tick_with_skeleton_captured_at(stuck_at);
@@ -247,7 +250,7 @@ fn a_stuck_skeleton_in_ha_latches_once_its_data_is_older_than_the_budget() {
     };
     let age_ms = (latched_at - stuck_at) as f64 * 1e-6;
     println!(
-        "stuck skeleton latched KinectStale at a data age of {age_ms:.1} ms (budget {} ms)",
+        "stuck skeleton latched KinectStale at a data age of {age_ms:.1} ms (data-age budget {} ms)",
         budget_ns / 1_000_000
     );
     assert!(

@@ -34,4 +34,9 @@ pub struct Args {
     /// Address and port to receive datagrams on (port 0: any free port, printed when ready).
     #[arg(long, value_name = "ADDR:PORT", default_value = "127.0.0.1:7701")]
     pub udp_bind: String,
+    /// Fault injection for safety tests (sim source): on SIGUSR1 the Kinect becomes a stuck
+    /// sensor. It keeps publishing at its rate, but always the skeleton it held then, with
+    /// that skeleton's capture time. The next SIGUSR1 ends it.
+    #[arg(long)]
+    pub stuck_on_sigusr1: bool,
 }

@@ -46,7 +46,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Input::Udp(socket) => run_udp(&socket, &mut out, &shutdown)?,
         Input::Sim(s) => {
             let clock = Clock::join(args.cell.clock(), &ipc, "kinect", Rank::Kinect, &[])?;
-            run_sim(&node, &s, &mut out, &shutdown, clock)?
+            run_sim(&node, &s, &mut out, &shutdown, clock, args.stuck_on_sigusr1)?
         }
     };
     notify::announce_summary(summary);
@@ -98,13 +98,17 @@ fn run_sim(
     out: &mut Publisher<KinectSkeleton>,
     stop: &Shutdown,
     mut clock: Clock,
+    stuck_on_sigusr1: bool,
 ) -> anyhow::Result<serde_json::Value> {
+    let mut stuck = cell_runtime::signals::StuckSwitch::install(stuck_on_sigusr1)?;
     let mut sim = SkeletonSim::new(KinectSimSetup::from_scenario(s))?;
     let mut truth = node
         .every(&streams::WORLD_TRUTH)
         .context("opening world/truth")?;
     let mut timer = Ticker::new(streams::KINECT_SKELETON.spec.period_ns());
     let mut published = 0u64;
+    // The skeleton a stuck Kinect repeats, with its capture time.
+    let mut held: Option<(KinectSkeleton, u64)> = None;
     while stop.requested().is_none() {
         let now = timer.wait(&mut clock)?.now_ns;
         truth.drain(now, |t| {
@@ -116,10 +120,18 @@ fn run_sim(
             });
         });
         let mut skeleton: KinectSkeleton = bytemuck::Zeroable::zeroed();
-        if sim.step(now, &mut skeleton) == SimFrame::Dropped {
-            continue;
+        let dropped = sim.step(now, &mut skeleton) == SimFrame::Dropped;
+        let is_stuck = stuck.stuck();
+        if !is_stuck {
+            held = None;
         }
-        match out.publish(sim.capture_time(now), |k| *k = skeleton) {
+        let (skeleton, capture_ns) = match (is_stuck, held) {
+            (true, Some(h)) => h,
+            _ if dropped => continue,
+            (true, None) => *held.insert((skeleton, sim.capture_time(now))),
+            (false, _) => (skeleton, sim.capture_time(now)),
+        };
+        match out.publish(capture_ns, |k| *k = skeleton) {
             Ok(_) => published += 1,
             Err(e) => tracing::warn!("kinect/skeleton not sent: {e}"),
         }

@@ -111,8 +111,20 @@ fn describe(details: &Option<iceoryx2::node::NodeDetails>) -> (String, i32) {
 /// reaped yet is dead for every purpose of the cell). Allocation-free: the simulated clock
 /// calls it from the controller's loop.
 pub fn process_alive(pid: i32) -> bool {
+    !matches!(process_state(pid), Some(b'Z') | Some(b'X') | None)
+}
+
+/// True while process `pid` is stopped by a signal (SIGSTOP, SIGTSTP) or a tracer: it does no
+/// work until SIGCONT, so the simulated clock goes on without it. Allocation-free.
+pub fn process_stopped(pid: i32) -> bool {
+    matches!(process_state(pid), Some(b'T') | Some(b't'))
+}
+
+/// The state letter of `/proc/<pid>/stat` (`R`, `S`, `T`, `Z`, ...), `None` with no such
+/// process. Allocation-free.
+fn process_state(pid: i32) -> Option<u8> {
     if pid <= 0 {
-        return false;
+        return None;
     }
     // "/proc/<pid>/stat" into a stack buffer.
     let mut path = [0u8; 32];
@@ -142,7 +154,7 @@ pub fn process_alive(pid: i32) -> bool {
     // SAFETY: `path` is NUL-terminated; the fd is closed below.
     let fd = unsafe { libc::open(path.as_ptr().cast(), libc::O_RDONLY | libc::O_CLOEXEC) };
     if fd < 0 {
-        return false;
+        return None;
     }
     let mut buf = [0u8; 512];
     // SAFETY: reads at most buf.len() bytes into buf.
@@ -150,15 +162,15 @@ pub fn process_alive(pid: i32) -> bool {
     // SAFETY: fd is ours.
     unsafe { libc::close(fd) };
     if n <= 0 {
-        return false;
+        return None;
     }
     let stat = &buf[..n as usize];
     // The state follows the last ')' (the command name may hold anything).
-    let Some(close) = stat.iter().rposition(|&b| b == b')') else {
-        return false;
-    };
-    let state = stat[close + 1..].iter().find(|b| !b.is_ascii_whitespace());
-    !matches!(state, Some(b'Z') | Some(b'X') | None)
+    let close = stat.iter().rposition(|&b| b == b')')?;
+    stat[close + 1..]
+        .iter()
+        .copied()
+        .find(|b| !b.is_ascii_whitespace())
 }
 
 #[cfg(test)]
@@ -171,6 +183,31 @@ mod process_tests {
         child.wait().unwrap();
         assert!(!super::process_alive(pid));
         assert!(!super::process_alive(0));
+    }
+
+    #[test]
+    fn a_stopped_child_is_alive_and_stopped_until_it_continues() {
+        let mut child = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .unwrap();
+        let pid = child.id() as i32;
+        let waited = |want: bool| {
+            (0..200).any(|_| {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+                super::process_stopped(pid) == want
+            })
+        };
+        assert!(!super::process_stopped(pid));
+        // SAFETY: signalling the child this test started.
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        assert!(waited(true) && super::process_alive(pid));
+        // SAFETY: as above.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        assert!(waited(false));
+        child.kill().unwrap();
+        child.wait().unwrap();
+        assert!(!super::process_stopped(pid));
     }
 
     #[test]

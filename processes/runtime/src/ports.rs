@@ -167,6 +167,7 @@ impl CellNode {
             subscriber,
             held: None,
             budget_ns,
+            data_age_budget_ns: None,
             track: SequenceTrack::for_stream(stream.spec),
         })
     }
@@ -517,6 +518,7 @@ pub struct Latest<T: Payload> {
     subscriber: IoxSubscriber<ipc::Service, T, ()>,
     held: Option<Sample<ipc::Service, T, ()>>,
     budget_ns: Option<u64>,
+    data_age_budget_ns: Option<u64>,
     track: SequenceTrack,
 }
 
@@ -553,6 +555,19 @@ impl<T: Payload> Latest<T> {
     /// The staleness budget in force [ns].
     pub fn budget_ns(&self) -> Option<u64> {
         self.budget_ns
+    }
+
+    /// Judges the age of the data behind a sample (now minus its source time) against
+    /// `budget_ns` (usually `CellConfig::data_age_budget_ns`) instead of the staleness budget.
+    pub fn judging_data_age(mut self, budget_ns: Option<u64>) -> Self {
+        self.data_age_budget_ns = budget_ns;
+        self
+    }
+
+    /// The budget the data behind a sample is judged against: the data-age budget if given,
+    /// else the staleness budget (where the source time is the publish time).
+    pub fn data_age_budget_ns(&self) -> Option<u64> {
+        self.data_age_budget_ns.or(self.budget_ns)
     }
 
     /// What was dropped so far.

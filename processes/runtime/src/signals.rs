@@ -43,6 +43,51 @@ impl Shutdown {
     }
 }
 
+/// The stuck-sensor fault switch of a sensor process (`--stuck-on-sigusr1`, issue 14): each
+/// SIGUSR1 turns it over. While stuck, the process stays alive and keeps publishing, but only
+/// the data it held when it got stuck, with that data's capture time.
+#[derive(Debug)]
+pub struct StuckSwitch {
+    /// SIGUSR1 arrived since the last look (`None`: the switch is not installed).
+    signal: Option<Arc<std::sync::atomic::AtomicBool>>,
+    stuck: bool,
+}
+
+impl StuckSwitch {
+    /// Listens for SIGUSR1 when `enabled`; otherwise never sticks.
+    pub fn install(enabled: bool) -> std::io::Result<StuckSwitch> {
+        let signal = match enabled {
+            true => {
+                let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
+                signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&flag))?;
+                Some(flag)
+            }
+            false => None,
+        };
+        Ok(StuckSwitch {
+            signal,
+            stuck: false,
+        })
+    }
+
+    /// Whether the sensor is stuck now, after any SIGUSR1 since the last call; says so in the
+    /// log when that changes.
+    pub fn stuck(&mut self) -> bool {
+        if self
+            .signal
+            .as_ref()
+            .is_some_and(|f| f.swap(false, Ordering::Relaxed))
+        {
+            self.stuck = !self.stuck;
+            match self.stuck {
+                true => tracing::warn!("SIGUSR1: stuck sensor from now on, repeating held data"),
+                false => tracing::warn!("SIGUSR1: no longer stuck, live data again"),
+            }
+        }
+        self.stuck
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -52,5 +97,19 @@ mod tests {
         // SAFETY: raising a signal we installed a handler for.
         unsafe { libc::raise(libc::SIGTERM) };
         assert_eq!(s.requested(), Some(libc::SIGTERM));
+    }
+
+    #[test]
+    fn each_sigusr1_turns_the_stuck_switch_over() {
+        let mut off = super::StuckSwitch::install(false).unwrap();
+        let mut on = super::StuckSwitch::install(true).unwrap();
+        assert!(!on.stuck());
+        // SAFETY: raising a signal the switch installed a handler for.
+        unsafe { libc::raise(libc::SIGUSR1) };
+        assert!(on.stuck() && on.stuck(), "stuck until the next SIGUSR1");
+        assert!(!off.stuck(), "a switch not installed never sticks");
+        // SAFETY: as above.
+        unsafe { libc::raise(libc::SIGUSR1) };
+        assert!(!on.stuck());
     }
 }

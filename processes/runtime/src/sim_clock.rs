@@ -15,11 +15,14 @@
 //!   dropped, so a hung process cannot hang the cell; its `drops` count tells the launcher.
 //!   The owner counts only the time it waited itself, so a pause of the whole machine (or of
 //!   every process, SIGSTOP) is never taken for a stall.
+//! - A participant whose process is stopped (SIGSTOP, a fault `cell chaos` injects) is left
+//!   out at once, as on real time a stopped process does no work while time goes on; it
+//!   rejoins when, continued, it reports again.
 //! - The segment holds only atomics; futexes on them do the waiting. Nothing here allocates
 //!   after set-up, so the controller's loop may wait on it.
 
 use crate::clock::monotonic_ns;
-use crate::liveness::process_alive;
+use crate::liveness::{process_alive, process_stopped};
 use crate::node::IpcSettings;
 use shared_types::streams::{StreamSpec, STREAMS};
 use std::os::unix::io::AsRawFd;
@@ -448,7 +451,7 @@ pub struct ParticipantInfo {
     pub name: String,
     /// Its pid.
     pub pid: u32,
-    /// Dropped from the barrier for stalling (until it reports again).
+    /// Dropped from the barrier for stalling or being stopped (until it reports again).
     pub dropped: bool,
     /// Times it was dropped.
     pub drops: u32,
@@ -581,6 +584,13 @@ pub enum Departure {
         /// Its pid.
         pid: u32,
     },
+    /// Its process is stopped (SIGSTOP): left out until it reports again.
+    Stopped {
+        /// Its name.
+        name: String,
+        /// Its pid.
+        pid: u32,
+    },
     /// It did not report within the stall budget: dropped until it reports again.
     Dropped {
         /// Its name.
@@ -681,6 +691,15 @@ impl Owner {
                 s.releases.fetch_add(1, Relaxed);
                 s.busy_wall_ns.fetch_add(monotonic_ns() - started, Relaxed);
                 return None;
+            }
+            // A stopped process (SIGSTOP) does no work until SIGCONT, on any clock: time goes
+            // on without it, as on real time, and it rejoins when it reports again.
+            if process_stopped(pid as i32) {
+                s.state.store(DROPPED, Release);
+                return Some(Departure::Stopped {
+                    name: slot_name(s),
+                    pid,
+                });
             }
             let before = monotonic_ns();
             futex_wait(&seg.owner_futex, ticket, SLICE_NS);
