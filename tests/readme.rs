@@ -1,18 +1,37 @@
-//! The README's stream table is the stream table.
+//! The README's tables are the code's: the stream table and the fault matrix.
 
-use cell_integration::workspace;
+use cell_integration::{bin, workspace};
+
+/// The README's text between `<!-- NAME:begin -->` and `<!-- NAME:end -->`.
+fn section(name: &str) -> String {
+    let readme = std::fs::read_to_string(workspace().join("README.md")).unwrap();
+    let begin_marker = format!("<!-- {name}:begin -->\n");
+    let begin = readme.find(&begin_marker).expect("begin marker") + begin_marker.len();
+    let end = readme
+        .find(&format!("<!-- {name}:end -->"))
+        .expect("end marker");
+    readme[begin..end].to_string()
+}
 
 #[test]
 fn the_readme_table_equals_the_stream_table() {
-    let readme = std::fs::read_to_string(workspace().join("README.md")).unwrap();
-    let begin = readme
-        .find("<!-- streams:begin -->\n")
-        .expect("begin marker")
-        + "<!-- streams:begin -->\n".len();
-    let end = readme.find("<!-- streams:end -->").expect("end marker");
     assert_eq!(
-        &readme[begin..end],
+        section("streams"),
         shared_types::streams::markdown_table(),
         "paste the table `cell check` prints into README.md"
+    );
+}
+
+#[test]
+fn the_readme_lists_the_fault_matrix_the_campaign_injects() {
+    let out = std::process::Command::new(bin("cell"))
+        .args(["chaos", "--print-matrix"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(
+        section("chaos-matrix"),
+        String::from_utf8(out.stdout).unwrap(),
+        "paste what `cell chaos --print-matrix` prints into README.md"
     );
 }

@@ -7,9 +7,8 @@ use crate::node::IpcSettings;
 use crate::sim_clock::{Participant, Rank, SimClock, SimClockError, SimWake};
 use shared_types::config::ClockKind;
 use shared_types::streams::StreamSpec;
-use std::sync::OnceLock;
 
-static SIM: OnceLock<SimClock> = OnceLock::new();
+static SIM: crate::sim_clock::Installed = crate::sim_clock::Installed::none();
 
 /// Now on CLOCK_MONOTONIC [ns]: the wall, the same clock in every process of the machine.
 pub fn monotonic_ns() -> u64 {
@@ -33,12 +32,12 @@ pub fn now_ns() -> u64 {
 
 /// The simulated clock this process is on, if any.
 pub fn simulated() -> Option<SimClock> {
-    SIM.get().copied()
+    SIM.get()
 }
 
 /// Puts the whole process on `clock`'s time: [`now_ns`] and every publisher's stamps.
 pub fn install_sim(clock: SimClock) {
-    let _ = SIM.set(clock);
+    SIM.set(clock);
 }
 
 /// Opens the simulated clock of the cell and puts the process on it, without joining the

@@ -196,6 +196,27 @@ pub struct SimClock {
     seg: &'static Segment,
 }
 
+/// The clock a process is on, as one word, so that a tool that runs cells one after another
+/// (`cell chaos`) can move to the next cell's clock without a lock on the RT path.
+pub(crate) struct Installed(std::sync::atomic::AtomicPtr<Segment>);
+
+impl Installed {
+    pub(crate) const fn none() -> Installed {
+        Installed(std::sync::atomic::AtomicPtr::new(std::ptr::null_mut()))
+    }
+    pub(crate) fn get(&self) -> Option<SimClock> {
+        let ptr = self.0.load(Acquire);
+        // SAFETY: only `set` stores here, a segment mapped for the life of the process.
+        (!ptr.is_null()).then(|| SimClock {
+            seg: unsafe { &*ptr },
+        })
+    }
+    pub(crate) fn set(&self, clock: SimClock) {
+        self.0
+            .store(clock.seg as *const Segment as *mut Segment, Release);
+    }
+}
+
 impl std::fmt::Debug for Segment {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Segment(now {})", self.now_ns.load(Relaxed))

@@ -1,4 +1,5 @@
-//! The PNG of `cell chaos`: histograms of detection and standstill times.
+//! The PNG of `cell chaos`: the fault matrix as a heatmap beside histograms of detection and
+//! standstill times.
 
 use anyhow::{anyhow, Result};
 use plotters::prelude::*;
@@ -40,14 +41,100 @@ fn panel(
     Ok(())
 }
 
-/// Draws both histograms side by side.
-pub fn histogram(path: &Path, (detect, still): &(Vec<f64>, Vec<f64>)) -> Result<()> {
+/// One cell of the heatmap: a row (target and kind), a column (mode), and what it showed.
+#[derive(Debug, Clone)]
+pub struct HeatCell {
+    /// The row's label.
+    pub row: String,
+    /// The column's label.
+    pub column: &'static str,
+    /// Faults injected; `None` where the cell is unreachable.
+    pub count: Option<usize>,
+    /// Of those, how many failed.
+    pub failed: usize,
+    /// Whether the cell must halt (else it must not).
+    pub must_halt: bool,
+}
+
+fn heatmap(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    cells: &[HeatCell],
+) -> Result<()> {
+    let err = |e| anyhow!("{e:?}");
+    let mut rows: Vec<&str> = Vec::new();
+    let mut columns: Vec<&str> = Vec::new();
+    for c in cells {
+        if !rows.contains(&c.row.as_str()) {
+            rows.push(&c.row);
+        }
+        if !columns.contains(&c.column) {
+            columns.push(c.column);
+        }
+    }
+    let (w, h) = area.dim_in_pixel();
+    let (left, top, bottom) = (190i32, 56i32, 30i32);
+    let cw = (w as i32 - left - 10) / columns.len().max(1) as i32;
+    let rh = (h as i32 - top - bottom) / rows.len().max(1) as i32;
+    let font = ("sans-serif", 14).into_font();
+    area.draw(&Text::new(
+        "faults per cell (green: as expected, red: failed; H must halt, - must not)",
+        (10, 10),
+        ("sans-serif", 16).into_font(),
+    ))
+    .map_err(err)?;
+    for (i, col) in columns.iter().enumerate() {
+        let x = left + i as i32 * cw + cw / 2 - 12;
+        area.draw(&Text::new(col.to_string(), (x, top - 18), font.clone()))
+            .map_err(err)?;
+    }
+    for (j, row) in rows.iter().enumerate() {
+        let y = top + j as i32 * rh;
+        area.draw(&Text::new(
+            row.to_string(),
+            (8, y + rh / 2 - 7),
+            font.clone(),
+        ))
+        .map_err(err)?;
+    }
+    for c in cells {
+        let i = columns.iter().position(|x| *x == c.column).unwrap_or(0) as i32;
+        let j = rows.iter().position(|x| *x == c.row).unwrap_or(0) as i32;
+        let (x0, y0) = (left + i * cw, top + j * rh);
+        let fill = match c.count {
+            None => RGBColor(225, 225, 225),
+            Some(0) => RGBColor(255, 255, 255),
+            Some(_) if c.failed > 0 => RGBColor(230, 80, 70),
+            Some(_) => RGBColor(120, 200, 120),
+        };
+        area.draw(&Rectangle::new(
+            [(x0, y0), (x0 + cw - 2, y0 + rh - 2)],
+            fill.filled(),
+        ))
+        .map_err(err)?;
+        let label = match c.count {
+            None => "n/a".to_string(),
+            Some(n) => format!("{n} {}", if c.must_halt { "H" } else { "-" }),
+        };
+        area.draw(&Text::new(
+            label,
+            (x0 + cw / 2 - 14, y0 + rh / 2 - 7),
+            font.clone(),
+        ))
+        .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// Draws the heatmap on the left and both histograms on the right.
+pub fn draw(path: &Path, (detect, still): &(Vec<f64>, Vec<f64>), cells: &[HeatCell]) -> Result<()> {
     cell_recorder::plot::register_font();
-    let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1500, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let (left, right) = root.split_horizontally(600);
-    panel(&left, "fault -> detection (ms)", detect, RED)?;
-    panel(&right, "detection -> standstill (ms)", still, BLUE)?;
+    heatmap(&left, cells)?;
+    let (upper, lower) = right.split_vertically(450);
+    panel(&upper, "fault -> detection (ms)", detect, RED)?;
+    panel(&lower, "detection -> standstill (ms)", still, BLUE)?;
     root.present()
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     Ok(())
@@ -56,10 +143,23 @@ pub fn histogram(path: &Path, (detect, still): &(Vec<f64>, Vec<f64>)) -> Result<
 #[cfg(test)]
 mod tests {
     #[test]
-    fn the_histogram_is_a_png() {
+    fn the_heatmap_and_histograms_are_a_png() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("chaos.png");
-        super::histogram(&path, &(vec![12.0, 40.5, 41.0, 90.0], vec![200.0, 310.0])).unwrap();
+        let cell = |column, count, failed| super::HeatCell {
+            row: "Camera Kill".into(),
+            column,
+            count,
+            failed,
+            must_halt: column == "SA",
+        };
+        let cells = [
+            cell("HA", Some(2), 0),
+            cell("SA", Some(2), 1),
+            cell("CT", None, 0),
+        ];
+        let times = (vec![12.0, 40.5, 41.0, 90.0], vec![200.0, 310.0]);
+        super::draw(&path, &times, &cells).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
     }

@@ -262,15 +262,21 @@ impl Session {
     /// launcher's turn at the barrier; a signal or a dead world_sim ends it early (the next
     /// step then sees why).
     pub fn wait_poll(&mut self) {
+        self.wait_for(POLL.as_nanos() as u64);
+    }
+
+    /// Waits `dt_ns` on the cell's clock (see [`Session::wait_poll`]).
+    pub fn wait_for(&mut self, dt_ns: u64) {
+        let dt = Duration::from_nanos(dt_ns);
         if !self.clock.is_sim() {
-            std::thread::sleep(POLL);
+            std::thread::sleep(dt);
             return;
         }
-        let next = self.clock.now_ns() + POLL.as_nanos() as u64;
+        let next = self.clock.now_ns() + dt_ns;
         match self.clock.sleep_until(next, true) {
             Ok(_) | Err(ClockStop::Interrupted) => {}
             // world_sim is gone: its exit ends the run at the next reap.
-            Err(ClockStop::OwnerGone) => std::thread::sleep(POLL),
+            Err(ClockStop::OwnerGone) => std::thread::sleep(dt),
         }
     }
 
@@ -374,6 +380,11 @@ impl Session {
             .iter()
             .find(|p| p.spec.name == name)?;
         p.child.as_ref().map(|c| c.id() as i32)
+    }
+
+    /// Whether every process of the cell is running (none is waiting for a restart).
+    pub fn all_running(&self) -> bool {
+        self.launcher.processes.iter().all(|p| p.child.is_some())
     }
 
     /// Whether a process gave up or ended the run.
