@@ -215,6 +215,12 @@ impl Driver<'_> {
         }
         let now = self.now();
         let probe = &mut self.probe;
+        // The mode asked for first: the controller halts on it in the tick it arrives, so
+        // the status of that tick may show the latch and never the mode.
+        probe.mode.poll(now);
+        if let (Some(w), Some(m)) = (seen.as_deref_mut(), probe.mode.sample()) {
+            w.asked(m);
+        }
         probe.status.drain(now, |s| {
             if let Some(w) = seen.as_deref_mut() {
                 w.status(s);
@@ -344,7 +350,17 @@ impl Watch {
         if self.detect.is_none() && s.halt_latched == 1 {
             self.detect = Some((s.header.source_time_ns, s.halt_reason));
         }
-        let mode = Mode::from_wire(s.mode);
+        self.saw_mode(Mode::from_wire(s.mode));
+    }
+
+    /// The supervisor's newest mode (the one the controller's staleness checks follow).
+    fn asked(&mut self, m: &SupervisorMode) {
+        if m.header.source_time_ns >= self.t_fault {
+            self.saw_mode(Mode::from_wire(m.mode));
+        }
+    }
+
+    fn saw_mode(&mut self, mode: Option<Mode>) {
         let injected = expected(self.cell.target, self.cell.kind, self.cell.mode);
         if self.detect.is_none()
             && mode.is_some_and(|m| expected(self.cell.target, self.cell.kind, m) != injected)

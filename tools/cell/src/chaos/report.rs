@@ -166,10 +166,11 @@ pub struct Report {
     pub records: Vec<Record>,
 }
 
+/// The nearest-rank percentile (`crate::stats`), `None` for no values (JSON null, not NaN).
 fn quantile(values: &[f64], p: f64) -> Option<f64> {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
-    (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * p).round() as usize])
+    (!v.is_empty()).then(|| crate::stats::percentile(&v, p))
 }
 
 fn matrix_cells(matrix: &Matrix, records: &[Record]) -> Vec<MatrixCell> {
