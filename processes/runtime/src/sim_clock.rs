@@ -16,8 +16,8 @@
 //!   The owner counts only the time it waited itself, so a pause of the whole machine (or of
 //!   every process, SIGSTOP) is never taken for a stall.
 //! - A participant whose process is stopped (SIGSTOP, a fault `cell chaos` injects) is left
-//!   out at once, as on real time a stopped process does no work while time goes on; it
-//!   rejoins when, continued, it reports again.
+//!   out once it stayed stopped for 100 ms of the owner's waiting, as on real time a stopped
+//!   process does no work while time goes on; it rejoins when, continued, it reports again.
 //! - The segment holds only atomics; futexes on them do the waiting. Nothing here allocates
 //!   after set-up, so the controller's loop may wait on it.
 
@@ -44,6 +44,9 @@ const SLICE_NS: u64 = 20_000_000;
 /// vCPU costs tens of microseconds on our VMs, and the controller's round trip happens 1000
 /// times per simulated second.
 const SPIN_NS: u64 = 60_000;
+/// How long a released participant must stay stopped, counting only the owner's own waiting,
+/// before the owner goes on without it.
+const STOPPED_GRACE_NS: u64 = 100_000_000;
 /// Participants due again this soon spin for their release before they sleep.
 const SPIN_HORIZON_NS: u64 = 1_000_000;
 
@@ -705,6 +708,8 @@ impl Owner {
         futex_wake(&s.go);
         let pid = s.pid.load(Relaxed);
         let mut waited = 0u64;
+        // The owner's own waiting when the peer was first seen stopped.
+        let mut stopped_since: Option<u64> = None;
         spin_until(|| s.done.load(Acquire) == go);
         loop {
             let ticket = seg.owner_futex.load(Acquire);
@@ -714,13 +719,22 @@ impl Owner {
                 return None;
             }
             // A stopped process (SIGSTOP) does no work until SIGCONT, on any clock: time goes
-            // on without it, as on real time, and it rejoins when it reports again.
-            if process_stopped(pid as i32) {
-                s.state.store(DROPPED, Release);
-                return Some(Departure::Stopped {
-                    name: slot_name(s),
-                    pid,
-                });
+            // on without it, as on real time, and it rejoins when it reports again. Only once
+            // it stayed stopped for `STOPPED_GRACE_NS` of our own waiting: a pause of the
+            // whole cell continues its processes one after another, and the owner may be
+            // continued before the peer it waits for.
+            match (process_stopped(pid as i32), stopped_since) {
+                (false, _) => stopped_since = None,
+                (true, None) => stopped_since = Some(waited),
+                (true, Some(since)) if waited - since >= STOPPED_GRACE_NS => {
+                    s.drops.fetch_add(1, Relaxed);
+                    s.state.store(DROPPED, Release);
+                    return Some(Departure::Stopped {
+                        name: slot_name(s),
+                        pid,
+                    });
+                }
+                (true, Some(_)) => {}
             }
             let before = monotonic_ns();
             futex_wait(&seg.owner_futex, ticket, SLICE_NS);

@@ -290,7 +290,7 @@ impl Session {
             let before = seen.as_ref().map_or(0, |(_, d)| *d);
             if p.drops > before {
                 self.launcher.say(&format!(
-                    "{} (pid {}) made no progress for [sim] stall_timeout_ms of wall time: dropped from the simulated clock, which goes on without it",
+                    "{} (pid {}) made no progress (stopped, or stalled past [sim] stall_timeout_ms of wall time): dropped from the simulated clock, which goes on without it until it reports again",
                     p.name, p.pid
                 ));
             }
