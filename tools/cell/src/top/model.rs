@@ -334,18 +334,15 @@ impl Snapshot {
     /// halts the controller always, or in the mode the supervisor asks for. A re-arm would be
     /// refused for them (the controller decides; this only warns).
     pub fn unhealthy_inputs(&self) -> Vec<String> {
-        use shared_types::streams::Criticality;
-        let asked = self.supervisor.as_ref().map(|s| s.mode.as_str());
+        let asked = self.supervisor.as_ref().and_then(|s| {
+            shared_types::samples::Mode::ALL
+                .into_iter()
+                .find(|m| m.short_name() == s.mode)
+        });
         self.streams
             .iter()
             .filter(|s| {
-                shared_types::streams::find(s.name).is_some_and(|spec| match spec.criticality {
-                    Criticality::Critical => true,
-                    Criticality::WhileIn(modes) => {
-                        modes.iter().any(|m| Some(m.short_name()) == asked)
-                    }
-                    Criticality::Informational => false,
-                })
+                shared_types::streams::find(s.name).is_some_and(|spec| spec.halts_in(asked))
             })
             .filter_map(StreamRow::unhealthy)
             .collect()
