@@ -527,7 +527,9 @@ fn corrupt_cases(good: &[u8]) -> Vec<(String, Vec<u8>)> {
     let step = (good.len() / 97).max(1);
     for at in (0..good.len())
         .step_by(step)
-        .chain([good.len() - 1, good.len() - 12])
+        // The end magic, the footer's CRC, and its length (which then runs past the end: a
+        // corrupt length in a closed file is not a truncation).
+        .chain([good.len() - 1, good.len() - 12, good.len() - 36])
     {
         let mut bad = good.to_vec();
         bad[at] ^= 0x5a;

@@ -138,6 +138,22 @@ impl std::fmt::Display for Truncation {
     }
 }
 
+/// Whether the file ends with MCAP's magic; the read position is back at the start after.
+fn ends_with_magic(file: &mut std::fs::File) -> std::io::Result<bool> {
+    use std::io::{Seek, SeekFrom};
+    let len = file.metadata()?.len();
+    let magic = mcap::MAGIC;
+    // The start magic alone is not a finished file.
+    if len < 2 * magic.len() as u64 {
+        return Ok(false);
+    }
+    file.seek(SeekFrom::End(-(magic.len() as i64)))?;
+    let mut tail = vec![0; magic.len()];
+    file.read_exact(&mut tail)?;
+    file.seek(SeekFrom::Start(0))?;
+    Ok(tail == magic)
+}
+
 fn is_truncation(e: &mcap::McapError) -> bool {
     matches!(
         e,
@@ -271,6 +287,9 @@ fn read_raw<E: From<RecordingReadError>>(
         })
     };
     let mut file = std::fs::File::open(path).map_err(io)?;
+    // A file that ends with the closing magic was finished: running out of bytes inside it
+    // means a corrupt length, not a killed tap.
+    let closed = ends_with_magic(&mut file).map_err(io)?;
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_prevalidate_chunk_crcs(true)
@@ -291,12 +310,16 @@ fn read_raw<E: From<RecordingReadError>>(
             E::from(RecordingReadError::Mcap {
                 path: path.into(),
                 offset,
-                hint: hint(&source),
+                hint: if closed && is_truncation(&source) {
+                    "corrupt: a record runs past the end of a file that was closed (it ends with MCAP's end magic)"
+                } else {
+                    hint(&source)
+                },
                 source,
             })
         };
         let event = match event {
-            Err(e) if readable_part && is_truncation(&e) => {
+            Err(e) if readable_part && !closed && is_truncation(&e) => {
                 summary.truncated = Some(Truncation {
                     offset,
                     reason: e.to_string(),
