@@ -262,6 +262,24 @@ pub fn markdown_table() -> String {
     out
 }
 
+/// Calls `$m!(HANDLE)` for every typed stream handle of this module, in table order: the one
+/// list that type-erased tools (the tap, replay, the bridge) instantiate their typed ports from.
+/// A test keeps it equal to [`STREAMS`].
+#[macro_export]
+macro_rules! for_each_stream {
+    ($m:ident) => {
+        $m!(ROBOT_STATE);
+        $m!(ROBOT_COMMAND);
+        $m!(CAMERA_IMAGE);
+        $m!(KINECT_SKELETON);
+        $m!(VISION_SCREWS);
+        $m!(SUPERVISOR_MODE);
+        $m!(CONTROLLER_STATUS);
+        $m!(OPERATOR_REARM);
+        $m!(WORLD_TRUTH);
+    };
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -343,3 +361,4 @@ mod tests {
         assert!(table.contains("while in HA"));
     }
 }
+

@@ -7,22 +7,7 @@ use cell_runtime::ports::{Every, PortOpenError};
 use shared_types::streams::{self, Stream, StreamSpec};
 use std::io::{Seek, Write};
 
-/// Calls `$m!(HANDLE)` for every typed stream handle; the one list of what the tap records.
-#[macro_export]
-#[doc(hidden)]
-macro_rules! for_each_stream {
-    ($m:ident) => {
-        $m!(ROBOT_STATE);
-        $m!(ROBOT_COMMAND);
-        $m!(CAMERA_IMAGE);
-        $m!(KINECT_SKELETON);
-        $m!(VISION_SCREWS);
-        $m!(SUPERVISOR_MODE);
-        $m!(CONTROLLER_STATUS);
-        $m!(OPERATOR_REARM);
-        $m!(WORLD_TRUTH);
-    };
-}
+pub use shared_types::for_each_stream;
 
 /// The streams the typed instantiation covers (a test keeps it equal to `STREAMS`).
 pub fn typed_streams() -> Vec<&'static StreamSpec> {

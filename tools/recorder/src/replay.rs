@@ -131,7 +131,7 @@ fn open_publisher(
             }
         };
     }
-    crate::for_each_stream!(pick);
+    shared_types::for_each_stream!(pick);
     found.expect("every stream of the table has a typed handle")
 }
 
