@@ -4,6 +4,7 @@
 //! - [`ports`]: typed publishers and readers opened from the stream table;
 //! - [`liveness`]: finding and cleaning up dead nodes;
 //! - [`config`]: TOML files into typed, checked structs, with errors that name file and key;
+//! - [`hosts`]: one cell config split across hosts, each with its own `[bridge]`;
 //! - [`rt`]: mlockall, SCHED_FIFO, pre-faulting, an absolute-deadline periodic timer;
 //! - [`clock`], [`sim_clock`]: the time base, CLOCK_MONOTONIC or world_sim's simulated clock;
 //! - [`signals`], [`notify`]: SIGINT/SIGTERM, sd_notify.
@@ -28,6 +29,7 @@
 pub mod cli;
 pub mod clock;
 pub mod config;
+pub mod hosts;
 pub mod liveness;
 pub mod node;
 pub mod notify;

@@ -208,6 +208,9 @@ enum SendMode {
     Unchecked,
     /// Send exactly as filled.
     AsIs,
+    /// Keep the filled sequence and flags, stamp the given source time and the publish
+    /// time, validate, send.
+    Imported,
 }
 
 /// The publisher of one stream; it numbers and stamps every sample.
@@ -279,6 +282,18 @@ impl<T: Payload> Publisher<T> {
         self.send(0, 0, fill, SendMode::AsIs)
     }
 
+    /// Sends a sample that arrived from another host (`cell-bridge`): `fill` writes its bytes
+    /// as the peer sent them; their sequence and flags stay, the source time becomes
+    /// `source_time_ns` (the peer's, moved onto this host's clock) and the publish time the
+    /// import's, so a reader's staleness measures the whole path. Validated like any sample.
+    pub fn publish_imported(
+        &mut self,
+        source_time_ns: u64,
+        fill: impl FnOnce(&mut T),
+    ) -> Result<u64, PublishError> {
+        self.send(source_time_ns, 0, fill, SendMode::Imported)
+    }
+
     fn send(
         &mut self,
         source_time_ns: u64,
@@ -296,8 +311,14 @@ impl<T: Payload> Publisher<T> {
         // place, never built on the stack (NOTES section 4).
         let payload: &mut T = unsafe { &mut *sample.payload_mut().as_mut_ptr() };
         fill(payload);
-        let sequence = self.sequence;
-        if how != SendMode::AsIs {
+        let mut sequence = self.sequence;
+        if how == SendMode::Imported {
+            let publish_time_ns = now_ns();
+            let header = payload.header_mut();
+            sequence = header.sequence;
+            header.source_time_ns = source_time_ns.min(publish_time_ns);
+            header.publish_time_ns = publish_time_ns;
+        } else if how != SendMode::AsIs {
             let publish_time_ns = now_ns();
             *payload.header_mut() = shared_types::samples::SampleHeader {
                 sequence,
@@ -307,7 +328,7 @@ impl<T: Payload> Publisher<T> {
                 reserved: 0,
             };
         }
-        if how == SendMode::Checked {
+        if matches!(how, SendMode::Checked | SendMode::Imported) {
             payload.validate().map_err(PublishError::Invalid)?;
         }
         // SAFETY: see above; the payload is a fully written `T`.

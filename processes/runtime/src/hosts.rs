@@ -1,0 +1,75 @@
+//! One cell config split across hosts: each host keeps the processes it runs and gets its own
+//! `[bridge]`. `cell bench bridge` and the tests build two "hosts" on one machine this way, and an
+//! integrator can start a Kinect PC's config from the cell's.
+
+use shared_types::config::BridgeConfig;
+
+/// `cell_toml` with only the `[[launcher.process]]` entries named in `processes`, and `bridge`
+/// as its `[bridge]` section. The result still has to pass `cell check` like any config.
+pub fn host_config(
+    cell_toml: &str,
+    processes: &[&str],
+    bridge: &BridgeConfig,
+) -> anyhow::Result<String> {
+    let mut config: toml::Table = toml::from_str(cell_toml)?;
+    let list = config
+        .get_mut("launcher")
+        .and_then(|l| l.get_mut("process"))
+        .and_then(|p| p.as_array_mut())
+        .ok_or_else(|| anyhow::anyhow!("the config has no [[launcher.process]] list to split"))?;
+    list.retain(|p| {
+        p.get("name")
+            .and_then(|n| n.as_str())
+            .is_some_and(|n| processes.contains(&n))
+    });
+    let kept: Vec<_> = list
+        .iter()
+        .filter_map(|p| p.get("name")?.as_str())
+        .collect();
+    if let Some(missing) = processes.iter().find(|p| !kept.contains(p)) {
+        anyhow::bail!("the config has no [[launcher.process]] named {missing:?}");
+    }
+    config.insert("bridge".into(), toml::Value::try_from(bridge)?);
+    Ok(toml::to_string(&config)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::config::{BridgeDirection, BridgeRoute};
+
+    const CELL: &str = r#"
+[cell]
+name = "c"
+[[launcher.process]]
+name = "kinect"
+[[launcher.process]]
+name = "controller"
+"#;
+
+    #[test]
+    fn a_host_keeps_its_processes_and_gets_its_bridge() {
+        let bridge = BridgeConfig {
+            listen: vec!["tcp/127.0.0.1:7000".into()],
+            routes: vec![BridgeRoute::new("kinect/skeleton", BridgeDirection::Export)],
+            ..BridgeConfig::default()
+        };
+        let text = host_config(CELL, &["kinect"], &bridge).unwrap();
+        let out: toml::Table = toml::from_str(&text).unwrap();
+        let names: Vec<_> = out["launcher"]["process"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(names, ["kinect"]);
+        let back: BridgeConfig = out["bridge"].clone().try_into().unwrap();
+        assert_eq!(back, bridge, "{text}");
+    }
+
+    #[test]
+    fn a_process_the_config_lacks_is_named() {
+        let e = host_config(CELL, &["kinect", "camera"], &BridgeConfig::default()).unwrap_err();
+        assert!(e.to_string().contains("\"camera\""), "{e}");
+    }
+}
