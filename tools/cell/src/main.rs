@@ -2,6 +2,7 @@
 //! only parses and dispatches.
 
 mod accuracy;
+mod bench_bridge;
 mod bench_control;
 mod bench_ipc;
 mod bench_run;
@@ -84,6 +85,8 @@ enum EvalCommand {
 enum BenchCommand {
     /// A camera frame across processes: iceoryx2 zero-copy against a UNIX domain socket.
     Ipc(bench_ipc::BenchIpcArgs),
+    /// What a cell-bridge hop adds: a skeleton and a camera frame over Zenoh, beside local iceoryx2.
+    Bridge(bench_bridge::BenchBridgeArgs),
     /// The control path: FK + Jacobian, HA and SA steps, the OTG update (medians).
     Control(bench_control::BenchControlArgs),
     /// The simulated camera's renderer (ms per 1024x768 frame).
@@ -110,6 +113,7 @@ fn main() {
         Command::Chaos(args) => chaos::run(args),
         Command::Install(args) => install::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
+        Command::Bench(BenchCommand::Bridge(args)) => bench_bridge::run(args),
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),
         Command::Bench(BenchCommand::Render(args)) => render::bench(args),
         Command::Render(args) => render::run(args),
