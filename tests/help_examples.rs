@@ -6,8 +6,9 @@
 use cell_integration::bin;
 use std::process::Command;
 
-const BINARIES: [&str; 7] = [
+const BINARIES: [&str; 8] = [
     "cell",
+    "cell-bridge",
     "cell-camera",
     "cell-controller",
     "cell-kinect",

@@ -89,6 +89,16 @@ fn the_units_keep_the_safety_contract() {
         let used = controller.lines().any(|l| l.starts_with(forbidden));
         assert!(!used, "controller must not use {forbidden}");
     }
+    // The bridge is optional (issue 16): outside the target's set, and nothing of the RT
+    // path waits for it.
+    let target = unit(root.path(), "robotcell.target");
+    assert!(!target.contains("robotcell-bridge"), "{target}");
+    assert!(
+        !controller.contains("bridge"),
+        "the controller names the bridge"
+    );
+    let bridge = unit(root.path(), "robotcell-bridge.service");
+    assert!(bridge.contains("Restart=always") && bridge.contains("cell-bridge --config"));
     for name in ["camera", "kinect", "screw-vision", "supervisor"] {
         let u = unit(root.path(), &format!("robotcell-{name}.service"));
         assert!(

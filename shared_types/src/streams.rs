@@ -361,4 +361,3 @@ mod tests {
         assert!(table.contains("while in HA"));
     }
 }
-

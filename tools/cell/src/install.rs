@@ -32,7 +32,7 @@ macro_rules! deploy_file {
 }
 
 /// Every unit of `deploy/systemd/`.
-const UNITS: [(&str, &str); 10] = [
+const UNITS: [(&str, &str); 11] = [
     deploy_file!("systemd/robotcell.target"),
     deploy_file!("systemd/robotcell-sim.target"),
     deploy_file!("systemd/robotcell-controller.service"),
@@ -43,6 +43,7 @@ const UNITS: [(&str, &str); 10] = [
     deploy_file!("systemd/robotcell-world-sim.service"),
     deploy_file!("systemd/robotcell-tap.service"),
     deploy_file!("systemd/robotcell-blackbox.service"),
+    deploy_file!("systemd/robotcell-bridge.service"),
 ];
 const TMPFILES: (&str, &str) = deploy_file!("systemd/tmpfiles.d/robotcell.conf");
 const SYSUSERS: (&str, &str) = deploy_file!("systemd/sysusers.d/robotcell.conf");
@@ -51,7 +52,7 @@ const CONFIG: (&str, &str) = deploy_file!("config/cell.toml");
 const SCENARIO: (&str, &str) = deploy_file!("scenarios/three_screws.toml");
 
 /// The binaries a cell needs, found beside the `cell` binary.
-pub const BINARIES: [&str; 7] = [
+pub const BINARIES: [&str; 8] = [
     "cell",
     "cell-controller",
     "cell-supervisor",
@@ -59,6 +60,7 @@ pub const BINARIES: [&str; 7] = [
     "cell-camera",
     "cell-kinect",
     "cell-world-sim",
+    "cell-bridge",
 ];
 
 fn write(root: &Path, relative: &str, text: &str) -> Result<()> {
