@@ -2,10 +2,15 @@
 //! `[bridge]`. `cell bench bridge` and the tests build two "hosts" on one machine this way, and an
 //! integrator can start a Kinect PC's config from the cell's.
 
-use shared_types::config::BridgeConfig;
+use shared_types::config::{BridgeConfig, ProcessConfig, ProcessRole};
+
+/// The `[[launcher.process]]` name of the bridge a split host's `cell run` starts.
+pub const BRIDGE_PROCESS: &str = "bridge";
 
 /// `cell_toml` with only the `[[launcher.process]]` entries named in `processes`, and `bridge`
-/// as its `[bridge]` section. The result still has to pass `cell check` like any config.
+/// as its `[bridge]` section. A bridge with routes is a process of the host too
+/// ([`BRIDGE_PROCESS`], restarted like perception), so the host's `cell run` carries its
+/// streams. The result still has to pass `cell check` like any config.
 pub fn host_config(
     cell_toml: &str,
     processes: &[&str],
@@ -28,6 +33,15 @@ pub fn host_config(
         .collect();
     if let Some(missing) = processes.iter().find(|p| !kept.contains(p)) {
         anyhow::bail!("the config has no [[launcher.process]] named {missing:?}");
+    }
+    if !bridge.routes.is_empty() {
+        list.push(toml::Value::try_from(ProcessConfig {
+            name: BRIDGE_PROCESS.into(),
+            binary: "cell-bridge".into(),
+            args: Vec::new(),
+            role: ProcessRole::Perception,
+            takes_scenario: false,
+        })?);
     }
     config.insert("bridge".into(), toml::Value::try_from(bridge)?);
     Ok(toml::to_string(&config)?)
@@ -62,7 +76,7 @@ name = "controller"
             .iter()
             .map(|p| p["name"].as_str().unwrap())
             .collect();
-        assert_eq!(names, ["kinect"]);
+        assert_eq!(names, ["kinect", BRIDGE_PROCESS]);
         let back: BridgeConfig = out["bridge"].clone().try_into().unwrap();
         assert_eq!(back, bridge, "{text}");
     }
