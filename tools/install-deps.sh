@@ -2,7 +2,8 @@
 # Installs the system packages robotcell builds against, if they are missing:
 # OpenCV (libopencv-dev), clang/libclang (for the opencv crate's binding generator),
 # systemd-analyze (the unit tests verify deploy/systemd) and tmux (the test of `cell top`'s
-# terminal UI drives it in a tmux pane).
+# terminal UI drives it in a tmux pane), and the PyPI `mcap` reader that
+# tools/recorder/validate_mcap.py uses (tests/bridge_remote_recorder.rs runs it).
 # Debian 12; runs apt-get as root, or through sudo.
 set -euo pipefail
 
@@ -13,8 +14,18 @@ ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || missing+=(libclang-dev)
 command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
 command -v systemd-analyze >/dev/null 2>&1 || missing+=(systemd)
 command -v tmux >/dev/null 2>&1 || missing+=(tmux)
+command -v python3 >/dev/null 2>&1 || missing+=(python3 python3-pip)
+
+# Debian's own python3 refuses pip installs outside a venv (PEP 668) unless told.
+install_mcap() {
+    python3 -c 'import mcap' 2>/dev/null && return 0
+    echo "install-deps: installing the PyPI mcap reader"
+    python3 -m pip install --quiet mcap 2>/dev/null ||
+        python3 -m pip install --quiet --break-system-packages mcap
+}
 
 if [ ${#missing[@]} -eq 0 ]; then
+    install_mcap
     exit 0
 fi
 echo "install-deps: installing ${missing[*]}"
@@ -25,3 +36,4 @@ fi
 export DEBIAN_FRONTEND=noninteractive
 $sudo apt-get update -qq
 $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+install_mcap
