@@ -1,0 +1,240 @@
+//! Issue 16, point 1: the Kinect on its own PC. Host A runs only the kinect (sim source) and
+//! its bridge; host B runs the rest of the cell and its bridge; each is a `cell run` of a
+//! config split by `cell_runtime::hosts::host_config`, on its own iceoryx2 root and prefix.
+//! kinect/skeleton crosses from A to B, and world/truth (which the simulated Kinect observes)
+//! from B to A, over Zenoh on 127.0.0.1. The bridges refuse simulated time, so this runs on
+//! real time, and re-runs once when it meets a machine pause (an `Overrun` halt).
+
+use cell_integration::{
+    retry_once_after_overrun, shipped_config, start_scenario, started_pid, Attempt, Isolation, Proc,
+};
+use cell_runtime::hosts::{host_config, BRIDGE_PROCESS};
+use cell_runtime::node::{CellNode, IpcSettings};
+use shared_types::config::{BridgeConfig, BridgeDirection, BridgeRoute, CellConfig};
+use shared_types::samples::HaltReason;
+use shared_types::streams;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Scheduling slack of a shared 2-core VM on top of "budget + one tick" (as in fault_camera).
+const VM_SLACK_NS: u64 = 20_000_000;
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    l.local_addr().unwrap().port()
+}
+
+/// The Kinect PC (A) and the cell PC (B), their split configs and their launchers.
+/// The launchers come first: fields drop in order, and each isolation's clean-up comes after
+/// its children are reaped.
+struct RemoteKinect {
+    cell_a: Proc,
+    cell_b: Proc,
+    /// Kept for its clean-up.
+    _a: Isolation,
+    b: Isolation,
+    b_config: PathBuf,
+}
+
+fn write(dir: &Path, name: &str, processes: &[&str], bridge: &BridgeConfig) -> PathBuf {
+    let shipped = std::fs::read_to_string(shipped_config()).unwrap();
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, host_config(&shipped, processes, bridge).unwrap()).unwrap();
+    path
+}
+
+fn start(test: &str) -> RemoteKinect {
+    let (a, b) = (
+        Isolation::new(&format!("{test}_a")),
+        Isolation::new(&format!("{test}_b")),
+    );
+    let a_port = free_port();
+    let routes = |skeleton, truth| {
+        vec![
+            BridgeRoute::new("kinect/skeleton", skeleton),
+            BridgeRoute::new("world/truth", truth),
+        ]
+    };
+    let a_bridge = BridgeConfig {
+        listen: vec![format!("tcp/127.0.0.1:{a_port}")],
+        routes: routes(BridgeDirection::Export, BridgeDirection::Import),
+        ..BridgeConfig::default()
+    };
+    let b_bridge = BridgeConfig {
+        listen: vec![format!("tcp/127.0.0.1:{}", free_port())],
+        connect: vec![format!("tcp/127.0.0.1:{a_port}")],
+        routes: routes(BridgeDirection::Import, BridgeDirection::Export),
+        ..BridgeConfig::default()
+    };
+    let a_config = write(a.dir.path(), "kinect_pc", &["kinect"], &a_bridge);
+    let b_config = write(
+        b.dir.path(),
+        "cell_pc",
+        &[
+            "world_sim",
+            "controller",
+            "supervisor",
+            "screw_vision",
+            "camera",
+        ],
+        &b_bridge,
+    );
+    // A runs until told to stop: its launcher sees none of the cell's screws.
+    let realtime = ["--clock", "realtime", "--no-tap"];
+    let no_arm = ["--clock", "realtime", "--no-tap", "--no-arm"];
+    let cell_a = start_scenario(&a, "three_screws", &a_config, &no_arm);
+    let cell_b = start_scenario(&b, "three_screws", &b_config, &realtime);
+    RemoteKinect {
+        cell_a,
+        cell_b,
+        _a: a,
+        b,
+        b_config,
+    }
+}
+
+impl RemoteKinect {
+    /// Stops the Kinect PC's launcher and reads the cell PC's summary.
+    fn finish(mut self) -> (serde_json::Value, String) {
+        if self.cell_b.try_exit().is_none() {
+            self.cell_b.signal(libc::SIGTERM);
+        }
+        self.cell_b.wait_exit(Duration::from_secs(30));
+        self.cell_b.rest();
+        self.cell_a.signal(libc::SIGTERM);
+        self.cell_a.wait_exit(Duration::from_secs(30));
+        self.cell_a.rest();
+        let log = format!(
+            "host B:\n{}\nhost A:\n{}",
+            self.cell_b.seen.join("\n"),
+            self.cell_a.seen.join("\n")
+        );
+        let summary = std::fs::read_to_string(self.b.dir.path().join("out/summary.json"))
+            .map(|t| serde_json::from_str(&t).unwrap())
+            .unwrap_or(serde_json::Value::Null);
+        (summary, log)
+    }
+}
+
+fn overrun(log: &str) -> Option<String> {
+    log.lines()
+        .find(|l| l.contains("FAULT HALT: Overrun"))
+        .map(str::to_string)
+}
+
+#[test]
+#[ignore = "two real-time cells for about 3 minutes; not yet seen passing: on the VM it was written on \
+            (32-45 % CPU steal) even a one-host real-time run fault-halts on RobotLinkLost. \
+            Run: cargo test --release -p cell_integration --test bridge_remote_kinect -- --ignored"]
+fn a_cell_with_its_kinect_on_another_host_touches_every_screw_and_halts_when_the_link_dies() {
+    retry_once_after_overrun("remote kinect, 3 of 3", |k| {
+        three_of_three(&format!("rk{k}"))
+    });
+    retry_once_after_overrun("remote kinect, bridge kill in HA", |k| {
+        bridge_kill_in_ha(&format!("rkk{k}"))
+    });
+}
+
+fn three_of_three(test: &str) -> Attempt<()> {
+    let mut cells = start(test);
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let mut a_ended = false;
+    while cells.cell_b.try_exit().is_none() && Instant::now() < deadline && !a_ended {
+        let _ = cells.cell_b.next_line(Duration::from_millis(200));
+        a_ended = cells.cell_a.try_exit().is_some();
+    }
+    let (summary, log) = cells.finish();
+    assert!(!a_ended, "host A's launcher ended first\n{log}");
+    if let Some(line) = overrun(&log) {
+        return Attempt::MetOverrun(line);
+    }
+    assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
+    assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
+    assert_eq!(
+        summary["fault_halts"].as_array().map(Vec::len),
+        Some(0),
+        "{summary}\n{log}"
+    );
+    println!("3 of 3 with the skeleton from host A: {summary}");
+    Attempt::Done(())
+}
+
+fn bridge_kill_in_ha(test: &str) -> Attempt<()> {
+    let mut cells = start(test);
+    let config: CellConfig = cell_runtime::config::load(&cells.b_config).unwrap();
+    let bridge_a = cells
+        .cell_a
+        .wait_for(Duration::from_secs(60), "A's bridge", |l| {
+            started_pid(l)
+                .filter(|(n, _)| n == BRIDGE_PROCESS)
+                .map(|(_, p)| p)
+        });
+    let ipc = IpcSettings::new(&cells.b.root, &cells.b.prefix).unwrap();
+    let node = CellNode::create("remote-kinect-test", &ipc).unwrap();
+    let mut status = node.every(&streams::CONTROLLER_STATUS).unwrap();
+    let mut skeletons = node.every(&streams::KINECT_SKELETON).unwrap();
+    let in_ha = cells.cell_b.wait_for(Duration::from_secs(120), "HA", |l| {
+        if l.contains("FAULT HALT") {
+            return Some(Err(l.to_string()));
+        }
+        l.contains("-> HA").then_some(Ok(()))
+    });
+    match in_ha {
+        Err(line) if line.contains("Overrun") => return Attempt::MetOverrun(line),
+        Err(line) => panic!("a fault halt before HA: {line}"),
+        Ok(()) => {}
+    }
+    // Some way into the hand's approach, while skeletons come from A.
+    std::thread::sleep(Duration::from_millis(300));
+    let mut last_skeleton_ns = 0;
+    skeletons.drain(cell_runtime::clock::monotonic_ns(), |s| {
+        last_skeleton_ns = s.header.publish_time_ns
+    });
+    assert!(last_skeleton_ns > 0, "no skeleton on host B in HA");
+    // The statuses so far (from before the start-up re-arm, too) are not this halt.
+    status.drain(cell_runtime::clock::monotonic_ns(), |_| {});
+    // SAFETY: A's bridge is a child of a launcher this test started.
+    unsafe { libc::kill(bridge_a, libc::SIGKILL) };
+    let killed_ns = cell_runtime::clock::monotonic_ns();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut halt: Option<(u64, u32)> = None;
+    while halt.is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "no halt on host B after A's bridge died"
+        );
+        let now = cell_runtime::clock::monotonic_ns();
+        skeletons.drain(now, |s| {
+            last_skeleton_ns = last_skeleton_ns.max(s.header.publish_time_ns)
+        });
+        status.drain(now, |s| {
+            if halt.is_none() && s.halt_latched == 1 {
+                halt = Some((s.header.source_time_ns, s.halt_reason));
+            }
+        });
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let (halt_ns, reason) = halt.unwrap();
+    let (summary, log) = cells.finish();
+    if reason == HaltReason::Overrun as u32 {
+        return Attempt::MetOverrun(format!("halt reason Overrun\n{log}"));
+    }
+    assert_eq!(reason, HaltReason::KinectStale as u32, "{log}");
+    let budget = config
+        .staleness_budget_ns(streams::KINECT_SKELETON.spec)
+        .unwrap();
+    let tick = (1e9 / config.controller.rate_hz) as u64;
+    let detect = halt_ns.saturating_sub(last_skeleton_ns);
+    println!(
+        "KinectStale {:.1} ms after host B's last skeleton (budget {} ms), {:.1} ms after the kill",
+        detect as f64 / 1e6,
+        budget / 1_000_000,
+        halt_ns.saturating_sub(killed_ns) as f64 / 1e6
+    );
+    assert!(
+        detect <= budget + tick + VM_SLACK_NS,
+        "halted {detect} ns after the last skeleton\n{log}"
+    );
+    assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
+    Attempt::Done(())
+}
