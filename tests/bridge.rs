@@ -2,31 +2,15 @@
 //! two iceoryx2 roots and prefixes on one machine, the bridges peers on 127.0.0.1, and the
 //! test's own Zenoh session plays a peer that sends garbage and foreign layouts.
 
+use cell_integration::hosts::{shipped_processes_but, write_config, write_config_for, BridgePair};
 use cell_integration::{bin, event, Isolation, Proc};
 use cell_runtime::node::{CellNode, IpcSettings};
-use shared_types::config::{BridgeConfig, BridgeDirection, BridgeRoute};
+use shared_types::config::{BridgeDirection, BridgeRoute};
 use shared_types::samples::{KinectSkeleton, SKELETON_JOINTS};
 use shared_types::streams::KINECT_SKELETON;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap().port()
-}
-
-/// The shipped config with this host's processes and `[bridge]`.
-fn host_config(dir: &Path, name: &str, processes: &[&str], bridge: &BridgeConfig) -> PathBuf {
-    let shipped = std::fs::read_to_string(cell_integration::shipped_config()).unwrap();
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &path,
-        cell_runtime::hosts::host_config(&shipped, processes, bridge).unwrap(),
-    )
-    .unwrap();
-    path
-}
 
 fn skeleton(i: usize) -> KinectSkeleton {
     let mut s: KinectSkeleton = bytemuck::Zeroable::zeroed();
@@ -40,13 +24,15 @@ fn skeleton(i: usize) -> KinectSkeleton {
 }
 
 /// Host A (the Kinect PC) exports kinect/skeleton; host B imports it.
+/// The bridges come first: fields drop in order, and an isolation's clean-up comes after its
+/// children are reaped.
 struct TwoHosts {
+    bridge_a: Proc,
+    bridge_b: Proc,
     a: Isolation,
     b: Isolation,
     a_port: u16,
     b_port: u16,
-    bridge_a: Proc,
-    bridge_b: Proc,
 }
 
 fn start_bridge(iso: &Isolation, config: &Path) -> Proc {
@@ -62,32 +48,18 @@ fn two_hosts(test: &str) -> TwoHosts {
         Isolation::new(&format!("{test}_a")),
         Isolation::new(&format!("{test}_b")),
     );
-    let (a_port, b_port) = (free_port(), free_port());
-    let route = |direction| vec![BridgeRoute::new("kinect/skeleton", direction)];
-    let a_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{a_port}")],
-        routes: route(BridgeDirection::Export),
-        ..BridgeConfig::default()
-    };
-    let b_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{b_port}")],
-        connect: vec![format!("tcp/127.0.0.1:{a_port}")],
-        routes: route(BridgeDirection::Import),
-        ..BridgeConfig::default()
-    };
-    let a_config = host_config(a.dir.path(), "host_a", &["kinect"], &a_bridge);
-    let b_config = host_config(
+    let pair = BridgePair::new(vec![BridgeRoute::new(
+        "kinect/skeleton",
+        BridgeDirection::Export,
+    )]);
+    let a_config = write_config(a.dir.path(), "host_a", &["kinect"], &pair.a);
+    let b_config = write_config_for(
         b.dir.path(),
         "host_b",
-        &[
-            "world_sim",
-            "controller",
-            "supervisor",
-            "screw_vision",
-            "camera",
-        ],
-        &b_bridge,
+        &shipped_processes_but(&["kinect"]),
+        &pair.b,
     );
+    let (a_port, b_port) = (pair.a_port, pair.b_port);
     let bridge_a = start_bridge(&a, &a_config);
     let bridge_b = start_bridge(&b, &b_config);
     TwoHosts {

@@ -5,24 +5,20 @@
 //! from B to A, over Zenoh on 127.0.0.1. The bridges refuse simulated time, so this runs on
 //! real time, and re-runs once when it meets a machine pause (an `Overrun` halt).
 
+use cell_integration::hosts::{shipped_processes_but, write_config, write_config_for, BridgePair};
 use cell_integration::{
-    retry_once_after_overrun, shipped_config, start_scenario, started_pid, Attempt, Isolation, Proc,
+    retry_once_after_overrun, start_scenario, started_pid, Attempt, Isolation, Proc,
 };
-use cell_runtime::hosts::{host_config, BRIDGE_PROCESS};
+use cell_runtime::hosts::BRIDGE_PROCESS;
 use cell_runtime::node::{CellNode, IpcSettings};
-use shared_types::config::{BridgeConfig, BridgeDirection, BridgeRoute, CellConfig};
+use shared_types::config::{BridgeDirection, BridgeRoute, CellConfig};
 use shared_types::samples::HaltReason;
 use shared_types::streams;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// Scheduling slack of a shared 2-core VM on top of "budget + one tick" (as in fault_camera).
 const VM_SLACK_NS: u64 = 20_000_000;
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap().port()
-}
 
 /// The Kinect PC (A) and the cell PC (B), their split configs and their launchers.
 /// The launchers come first: fields drop in order, and each isolation's clean-up comes after
@@ -36,49 +32,18 @@ struct RemoteKinect {
     b_config: PathBuf,
 }
 
-fn write(dir: &Path, name: &str, processes: &[&str], bridge: &BridgeConfig) -> PathBuf {
-    let shipped = std::fs::read_to_string(shipped_config()).unwrap();
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(&path, host_config(&shipped, processes, bridge).unwrap()).unwrap();
-    path
-}
-
 fn start(test: &str) -> RemoteKinect {
     let (a, b) = (
         Isolation::new(&format!("{test}_a")),
         Isolation::new(&format!("{test}_b")),
     );
-    let a_port = free_port();
-    let routes = |skeleton, truth| {
-        vec![
-            BridgeRoute::new("kinect/skeleton", skeleton),
-            BridgeRoute::new("world/truth", truth),
-        ]
-    };
-    let a_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{a_port}")],
-        routes: routes(BridgeDirection::Export, BridgeDirection::Import),
-        ..BridgeConfig::default()
-    };
-    let b_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{}", free_port())],
-        connect: vec![format!("tcp/127.0.0.1:{a_port}")],
-        routes: routes(BridgeDirection::Import, BridgeDirection::Export),
-        ..BridgeConfig::default()
-    };
-    let a_config = write(a.dir.path(), "kinect_pc", &["kinect"], &a_bridge);
-    let b_config = write(
-        b.dir.path(),
-        "cell_pc",
-        &[
-            "world_sim",
-            "controller",
-            "supervisor",
-            "screw_vision",
-            "camera",
-        ],
-        &b_bridge,
-    );
+    let pair = BridgePair::new(vec![
+        BridgeRoute::new("kinect/skeleton", BridgeDirection::Export),
+        BridgeRoute::new("world/truth", BridgeDirection::Import),
+    ]);
+    let a_config = write_config(a.dir.path(), "kinect_pc", &["kinect"], &pair.a);
+    let cell_pc = shipped_processes_but(&["kinect"]);
+    let b_config = write_config_for(b.dir.path(), "cell_pc", &cell_pc, &pair.b);
     // A runs until told to stop: its launcher sees none of the cell's screws.
     let realtime = ["--clock", "realtime", "--no-tap"];
     let no_arm = ["--clock", "realtime", "--no-tap", "--no-arm"];

@@ -6,36 +6,15 @@
 //! The arm's progress does not matter here: a fault halt of B's cell still publishes every
 //! stream.
 
-use cell_integration::{bin, event, shipped_config, start_scenario, workspace, Isolation, Proc};
+use cell_integration::hosts::{shipped_processes_but, write_config, write_config_for, BridgePair};
+use cell_integration::{bin, event, start_scenario, workspace, Isolation, Proc};
 use cell_recorder::read::{for_each_raw, RecordingReadError};
-use cell_runtime::hosts::host_config;
-use shared_types::config::{BridgeConfig, BridgeDirection, BridgeRoute};
+use shared_types::config::{BridgeDirection, BridgeRoute};
 use shared_types::samples::SampleHeader;
 use shared_types::streams::{self, STREAMS};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
-
-const CELL_PROCESSES: [&str; 6] = [
-    "world_sim",
-    "controller",
-    "supervisor",
-    "screw_vision",
-    "kinect",
-    "camera",
-];
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap().port()
-}
-
-fn write(dir: &Path, name: &str, processes: &[&str], bridge: &BridgeConfig) -> PathBuf {
-    let shipped = std::fs::read_to_string(shipped_config()).unwrap();
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(&path, host_config(&shipped, processes, bridge).unwrap()).unwrap();
-    path
-}
 
 /// Sequence -> payload after the header, of every robot/state sample in `file`; and the
 /// file's tap counts.
@@ -56,34 +35,21 @@ fn robot_states(file: &Path) -> (BTreeMap<u64, Vec<u8>>, BTreeMap<String, String
 #[test]
 fn a_tap_on_another_host_records_what_the_cell_published() {
     let (a, b) = (Isolation::new("rrec_a"), Isolation::new("rrec_b"));
-    // Every stream B's processes publish, but the raw frames.
+    // Every stream B's processes publish, but the raw frames. B is the pair's exporting
+    // side (its `a`), A the importing one.
+    let cell_processes = shipped_processes_but(&[]);
     let carried: Vec<&str> = STREAMS
         .iter()
-        .filter(|s| {
-            CELL_PROCESSES.contains(&s.publisher) && s.name != streams::CAMERA_IMAGE.spec.name
-        })
+        .filter(|s| cell_processes.iter().any(|p| p == s.publisher))
+        .filter(|s| s.name != streams::CAMERA_IMAGE.spec.name)
         .map(|s| s.name)
         .collect();
-    let routes = |direction| {
-        carried
-            .iter()
-            .map(|s| BridgeRoute::new(s, direction))
-            .collect()
-    };
-    let b_port = free_port();
-    let b_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{b_port}")],
-        routes: routes(BridgeDirection::Export),
-        ..BridgeConfig::default()
-    };
-    let a_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{}", free_port())],
-        connect: vec![format!("tcp/127.0.0.1:{b_port}")],
-        routes: routes(BridgeDirection::Import),
-        ..BridgeConfig::default()
-    };
-    let a_config = write(a.dir.path(), "recorder_host", &[], &a_bridge);
-    let b_config = write(b.dir.path(), "cell_host", &CELL_PROCESSES, &b_bridge);
+    let routes = carried
+        .iter()
+        .map(|s| BridgeRoute::new(s, BridgeDirection::Export));
+    let pair = BridgePair::new(routes.collect());
+    let b_config = write_config_for(b.dir.path(), "cell_host", &cell_processes, &pair.a);
+    let a_config = write_config(a.dir.path(), "recorder_host", &[], &pair.b);
 
     let mut bridge_a = Proc::start(&bin("cell-bridge"), &a.cell_args(&a_config));
     bridge_a.wait_for(Duration::from_secs(20), "A's bridge ready", |l| {

@@ -400,3 +400,96 @@ pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut(u32) -> A
         }
     }
 }
+
+/// Two "hosts" on this machine, each its own iceoryx2 root and prefix, joined by their
+/// bridges over loopback (issue 16).
+pub mod hosts {
+    use shared_types::config::{BridgeConfig, BridgeDirection, BridgeRoute};
+    use std::path::{Path, PathBuf};
+
+    /// A TCP port nobody listens on now.
+    pub fn free_port() -> u16 {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap().port()
+    }
+
+    /// Writes `dir/NAME.toml`: the shipped config split down to `processes`, with `bridge`
+    /// (`cell_runtime::hosts::host_config`).
+    pub fn write_config(
+        dir: &Path,
+        name: &str,
+        processes: &[&str],
+        bridge: &BridgeConfig,
+    ) -> PathBuf {
+        let shipped = std::fs::read_to_string(crate::shipped_config()).unwrap();
+        let path = dir.join(format!("{name}.toml"));
+        let text = cell_runtime::hosts::host_config(&shipped, processes, bridge).unwrap();
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// The shipped config's `[[launcher.process]]` names, but `excluded`: what the host that
+    /// does not run those runs.
+    pub fn shipped_processes_but(excluded: &[&str]) -> Vec<String> {
+        let config: shared_types::config::CellConfig =
+            cell_runtime::config::load(&crate::shipped_config()).unwrap();
+        let names = config.launcher.processes.into_iter().map(|p| p.name);
+        names.filter(|n| !excluded.contains(&n.as_str())).collect()
+    }
+
+    /// [`write_config`] for processes named by `String`s.
+    pub fn write_config_for(
+        dir: &Path,
+        name: &str,
+        processes: &[String],
+        bridge: &BridgeConfig,
+    ) -> PathBuf {
+        let names: Vec<&str> = processes.iter().map(String::as_str).collect();
+        write_config(dir, name, &names, bridge)
+    }
+
+    /// The bridges of two hosts: `a` listens on `a_port` and carries `a_routes`; `b` listens
+    /// on `b_port`, connects to `a`, and carries the same streams the other way.
+    pub struct BridgePair {
+        pub a: BridgeConfig,
+        pub b: BridgeConfig,
+        pub a_port: u16,
+        pub b_port: u16,
+    }
+
+    impl BridgePair {
+        pub fn new(a_routes: Vec<BridgeRoute>) -> BridgePair {
+            let (a_port, b_port) = (free_port(), free_port());
+            let b_routes = a_routes
+                .iter()
+                .map(|r| {
+                    let direction = match r.direction {
+                        BridgeDirection::Export => BridgeDirection::Import,
+                        BridgeDirection::Import => BridgeDirection::Export,
+                    };
+                    BridgeRoute {
+                        direction,
+                        ..r.clone()
+                    }
+                })
+                .collect();
+            let a = BridgeConfig {
+                listen: vec![format!("tcp/127.0.0.1:{a_port}")],
+                routes: a_routes,
+                ..BridgeConfig::default()
+            };
+            let b = BridgeConfig {
+                listen: vec![format!("tcp/127.0.0.1:{b_port}")],
+                connect: vec![format!("tcp/127.0.0.1:{a_port}")],
+                routes: b_routes,
+                ..BridgeConfig::default()
+            };
+            BridgePair {
+                a,
+                b,
+                a_port,
+                b_port,
+            }
+        }
+    }
+}
