@@ -12,7 +12,7 @@ use cell_integration::{
 use cell_runtime::hosts::BRIDGE_PROCESS;
 use cell_runtime::node::{CellNode, IpcSettings};
 use shared_types::config::{BridgeDirection, BridgeRoute, CellConfig};
-use shared_types::samples::HaltReason;
+use shared_types::samples::{HaltReason, Mode};
 use shared_types::streams;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -59,16 +59,17 @@ fn start(test: &str) -> RemoteKinect {
 }
 
 impl RemoteKinect {
-    /// Stops the Kinect PC's launcher and reads the cell PC's summary.
+    /// Stops both launchers (the Kinect PC's may have ended by itself: it sees the touches
+    /// on the world/truth it imports) and reads the cell PC's summary.
     fn finish(mut self) -> (serde_json::Value, String) {
-        if self.cell_b.try_exit().is_none() {
-            self.cell_b.signal(libc::SIGTERM);
+        for cell in [&mut self.cell_b, &mut self.cell_a] {
+            // Only a child not yet reaped is signalled: its pid is still ours.
+            if cell.try_exit().is_none() {
+                cell.signal(libc::SIGTERM);
+            }
+            cell.wait_exit(Duration::from_secs(30));
+            cell.rest();
         }
-        self.cell_b.wait_exit(Duration::from_secs(30));
-        self.cell_b.rest();
-        self.cell_a.signal(libc::SIGTERM);
-        self.cell_a.wait_exit(Duration::from_secs(30));
-        self.cell_a.rest();
         let log = format!(
             "host B:\n{}\nhost A:\n{}",
             self.cell_b.seen.join("\n"),
@@ -88,9 +89,6 @@ fn overrun(log: &str) -> Option<String> {
 }
 
 #[test]
-#[ignore = "two real-time cells for about 3 minutes; not yet seen passing: on the VM it was written on \
-            (32-45 % CPU steal) even a one-host real-time run fault-halts on RobotLinkLost. \
-            Run: cargo test --release -p cell_integration --test bridge_remote_kinect -- --ignored"]
 fn a_cell_with_its_kinect_on_another_host_touches_every_screw_and_halts_when_the_link_dies() {
     retry_once_after_overrun("remote kinect, 3 of 3", |k| {
         three_of_three(&format!("rk{k}"))
@@ -103,13 +101,10 @@ fn a_cell_with_its_kinect_on_another_host_touches_every_screw_and_halts_when_the
 fn three_of_three(test: &str) -> Attempt<()> {
     let mut cells = start(test);
     let deadline = Instant::now() + Duration::from_secs(300);
-    let mut a_ended = false;
-    while cells.cell_b.try_exit().is_none() && Instant::now() < deadline && !a_ended {
+    while cells.cell_b.try_exit().is_none() && Instant::now() < deadline {
         let _ = cells.cell_b.next_line(Duration::from_millis(200));
-        a_ended = cells.cell_a.try_exit().is_some();
     }
     let (summary, log) = cells.finish();
-    assert!(!a_ended, "host A's launcher ended first\n{log}");
     if let Some(line) = overrun(&log) {
         return Attempt::MetOverrun(line);
     }
@@ -156,42 +151,66 @@ fn bridge_kill_in_ha(test: &str) -> Attempt<()> {
         last_skeleton_ns = s.header.publish_time_ns
     });
     assert!(last_skeleton_ns > 0, "no skeleton on host B in HA");
-    // The statuses so far (from before the start-up re-arm, too) are not this halt.
-    status.drain(cell_runtime::clock::monotonic_ns(), |_| {});
+    // The statuses so far (from before the start-up re-arm, too) are not this halt; the
+    // newest must show the arm in HA.
+    let mut mode_at_kill = None;
+    status.drain(cell_runtime::clock::monotonic_ns(), |s| {
+        mode_at_kill = Mode::from_wire(s.mode)
+    });
+    assert_eq!(
+        mode_at_kill,
+        Some(Mode::HandApproach),
+        "not in HA at the kill"
+    );
     // SAFETY: A's bridge is a child of a launcher this test started.
     unsafe { libc::kill(bridge_a, libc::SIGKILL) };
     let killed_ns = cell_runtime::clock::monotonic_ns();
     let deadline = Instant::now() + Duration::from_secs(10);
-    let mut halt: Option<(u64, u32)> = None;
+    // The arm stops either way: the controller latches KinectStale, or the supervisor saw the
+    // hand go first and switched to Halt (eq. 8), which the controller follows.
+    let mut halt: Option<(u64, u32, Option<Mode>)> = None;
     while halt.is_none() {
         assert!(
             Instant::now() < deadline,
-            "no halt on host B after A's bridge died"
+            "the controller on host B stayed in HA after A's bridge died"
         );
         let now = cell_runtime::clock::monotonic_ns();
         skeletons.drain(now, |s| {
             last_skeleton_ns = last_skeleton_ns.max(s.header.publish_time_ns)
         });
         status.drain(now, |s| {
-            if halt.is_none() && s.halt_latched == 1 {
-                halt = Some((s.header.source_time_ns, s.halt_reason));
+            let mode = Mode::from_wire(s.mode);
+            if halt.is_none() && (s.halt_latched == 1 || mode != Some(Mode::HandApproach)) {
+                let reason = if s.halt_latched == 1 {
+                    s.halt_reason
+                } else {
+                    0
+                };
+                halt = Some((s.header.source_time_ns, reason, mode));
             }
         });
         std::thread::sleep(Duration::from_millis(1));
     }
-    let (halt_ns, reason) = halt.unwrap();
+    let (halt_ns, reason, mode) = halt.unwrap();
     let (summary, log) = cells.finish();
     if reason == HaltReason::Overrun as u32 {
         return Attempt::MetOverrun(format!("halt reason Overrun\n{log}"));
     }
-    assert_eq!(reason, HaltReason::KinectStale as u32, "{log}");
+    let how = match reason {
+        0 if mode == Some(Mode::Halt) => "the supervisor's Halt (eq. 8) reached it".to_string(),
+        0 => panic!(
+            "left HA for {mode:?} before the skeleton went stale: not this test's case\n{log}"
+        ),
+        r if r == HaltReason::KinectStale as u32 => "latched KinectStale".to_string(),
+        r => panic!("halt reason {r}, not the skeleton's\n{log}"),
+    };
     let budget = config
         .staleness_budget_ns(streams::KINECT_SKELETON.spec)
         .unwrap();
     let tick = (1e9 / config.controller.rate_hz) as u64;
     let detect = halt_ns.saturating_sub(last_skeleton_ns);
     println!(
-        "KinectStale {:.1} ms after host B's last skeleton (budget {} ms), {:.1} ms after the kill",
+        "{how} {:.1} ms after host B's last skeleton (budget {} ms), {:.1} ms after the kill",
         detect as f64 / 1e6,
         budget / 1_000_000,
         halt_ns.saturating_sub(killed_ns) as f64 / 1e6
