@@ -51,7 +51,8 @@ fn two_hosts(test: &str) -> TwoHosts {
     let pair = BridgePair::new(vec![BridgeRoute::new(
         "kinect/skeleton",
         BridgeDirection::Export,
-    )]);
+    )])
+    .unwrap();
     let a_config = write_config(a.dir.path(), "host_a", &["kinect"], &pair.a);
     let b_config = write_config_for(
         b.dir.path(),

@@ -40,7 +40,8 @@ fn start(test: &str) -> RemoteKinect {
     let pair = BridgePair::new(vec![
         BridgeRoute::new("kinect/skeleton", BridgeDirection::Export),
         BridgeRoute::new("world/truth", BridgeDirection::Import),
-    ]);
+    ])
+    .unwrap();
     let a_config = write_config(a.dir.path(), "kinect_pc", &["kinect"], &pair.a);
     let cell_pc = shipped_processes_but(&["kinect"]);
     let b_config = write_config_for(b.dir.path(), "cell_pc", &cell_pc, &pair.b);

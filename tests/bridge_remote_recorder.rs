@@ -47,7 +47,7 @@ fn a_tap_on_another_host_records_what_the_cell_published() {
     let routes = carried
         .iter()
         .map(|s| BridgeRoute::new(s, BridgeDirection::Export));
-    let pair = BridgePair::new(routes.collect());
+    let pair = BridgePair::new(routes.collect()).unwrap();
     let b_config = write_config_for(b.dir.path(), "cell_host", &cell_processes, &pair.a);
     let a_config = write_config(a.dir.path(), "recorder_host", &[], &pair.b);
 

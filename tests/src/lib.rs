@@ -404,14 +404,8 @@ pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut(u32) -> A
 /// Two "hosts" on this machine, each its own iceoryx2 root and prefix, joined by their
 /// bridges over loopback (issue 16).
 pub mod hosts {
-    use shared_types::config::{BridgeConfig, BridgeDirection, BridgeRoute};
+    use shared_types::config::BridgeConfig;
     use std::path::{Path, PathBuf};
-
-    /// A TCP port nobody listens on now.
-    pub fn free_port() -> u16 {
-        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-        l.local_addr().unwrap().port()
-    }
 
     /// Writes `dir/NAME.toml`: the shipped config split down to `processes`, with `bridge`
     /// (`cell_runtime::hosts::host_config`).
@@ -448,48 +442,5 @@ pub mod hosts {
         write_config(dir, name, &names, bridge)
     }
 
-    /// The bridges of two hosts: `a` listens on `a_port` and carries `a_routes`; `b` listens
-    /// on `b_port`, connects to `a`, and carries the same streams the other way.
-    pub struct BridgePair {
-        pub a: BridgeConfig,
-        pub b: BridgeConfig,
-        pub a_port: u16,
-        pub b_port: u16,
-    }
-
-    impl BridgePair {
-        pub fn new(a_routes: Vec<BridgeRoute>) -> BridgePair {
-            let (a_port, b_port) = (free_port(), free_port());
-            let b_routes = a_routes
-                .iter()
-                .map(|r| {
-                    let direction = match r.direction {
-                        BridgeDirection::Export => BridgeDirection::Import,
-                        BridgeDirection::Import => BridgeDirection::Export,
-                    };
-                    BridgeRoute {
-                        direction,
-                        ..r.clone()
-                    }
-                })
-                .collect();
-            let a = BridgeConfig {
-                listen: vec![format!("tcp/127.0.0.1:{a_port}")],
-                routes: a_routes,
-                ..BridgeConfig::default()
-            };
-            let b = BridgeConfig {
-                listen: vec![format!("tcp/127.0.0.1:{b_port}")],
-                connect: vec![format!("tcp/127.0.0.1:{a_port}")],
-                routes: b_routes,
-                ..BridgeConfig::default()
-            };
-            BridgePair {
-                a,
-                b,
-                a_port,
-                b_port,
-            }
-        }
-    }
+    pub use cell_runtime::hosts::BridgePair;
 }

@@ -2,7 +2,9 @@
 //! `[bridge]`. `cell bench bridge` and the tests build two "hosts" on one machine this way, and an
 //! integrator can start a Kinect PC's config from the cell's.
 
-use shared_types::config::{BridgeConfig, ProcessConfig, ProcessRole};
+use shared_types::config::{
+    BridgeConfig, BridgeDirection, BridgeRoute, ProcessConfig, ProcessRole,
+};
 
 /// The `[[launcher.process]]` name of the bridge a split host's `cell run` starts.
 pub const BRIDGE_PROCESS: &str = "bridge";
@@ -45,6 +47,64 @@ pub fn host_config(
     }
     config.insert("bridge".into(), toml::Value::try_from(bridge)?);
     Ok(toml::to_string(&config)?)
+}
+
+/// A TCP port on 127.0.0.1 that nobody listens on now.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// The bridges of two hosts on one machine (`cell bench bridge`, the tests): `a` listens on
+/// `a_port` and carries `a_routes`; `b` listens on `b_port`, connects to `a`, and carries the
+/// same streams the other way.
+pub struct BridgePair {
+    /// The listening side's `[bridge]`.
+    pub a: BridgeConfig,
+    /// The connecting side's `[bridge]`.
+    pub b: BridgeConfig,
+    /// Where `a` listens.
+    pub a_port: u16,
+    /// Where `b` listens.
+    pub b_port: u16,
+}
+
+impl BridgePair {
+    /// Both on free loopback ports.
+    pub fn new(a_routes: Vec<BridgeRoute>) -> std::io::Result<BridgePair> {
+        let (a_port, b_port) = (free_loopback_port()?, free_loopback_port()?);
+        let b_routes = a_routes
+            .iter()
+            .map(|r| {
+                let direction = match r.direction {
+                    BridgeDirection::Export => BridgeDirection::Import,
+                    BridgeDirection::Import => BridgeDirection::Export,
+                };
+                BridgeRoute {
+                    direction,
+                    ..r.clone()
+                }
+            })
+            .collect();
+        let a = BridgeConfig {
+            listen: vec![format!("tcp/127.0.0.1:{a_port}")],
+            routes: a_routes,
+            ..BridgeConfig::default()
+        };
+        let b = BridgeConfig {
+            listen: vec![format!("tcp/127.0.0.1:{b_port}")],
+            connect: vec![format!("tcp/127.0.0.1:{a_port}")],
+            routes: b_routes,
+            ..BridgeConfig::default()
+        };
+        Ok(BridgePair {
+            a,
+            b,
+            a_port,
+            b_port,
+        })
+    }
 }
 
 #[cfg(test)]

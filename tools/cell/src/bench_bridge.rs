@@ -12,6 +12,7 @@ use crate::probe::{check_pattern, fill_frame};
 use crate::stats::percentile;
 use anyhow::{bail, ensure, Context, Result};
 use cell_runtime::clock::monotonic_ns;
+use cell_runtime::hosts::BridgePair;
 use cell_runtime::node::{CellNode, IpcSettings};
 use cell_runtime::ports::{Every, Publisher};
 use shared_types::config::{BridgeConfig, BridgeDirection, BridgeRoute, CellConfig};
@@ -95,28 +96,14 @@ fn measure(
         .map(|p| p.name.as_str())
         .filter(|p| !a_processes.contains(p))
         .collect();
-    let (a_port, b_port) = (free_port()?, free_port()?);
-    let routes = |d| {
-        vec![
-            BridgeRoute::new(skeleton.spec.name, d),
-            BridgeRoute::new(image.spec.name, d),
-        ]
-    };
+    let pair = BridgePair::new(vec![
+        BridgeRoute::new(skeleton.spec.name, BridgeDirection::Export),
+        BridgeRoute::new(image.spec.name, BridgeDirection::Export),
+    ])?;
     let a = Host::new(dir, "a")?;
     let b = Host::new(dir, "b")?;
-    let a_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{a_port}")],
-        routes: routes(BridgeDirection::Export),
-        ..BridgeConfig::default()
-    };
-    let b_bridge = BridgeConfig {
-        listen: vec![format!("tcp/127.0.0.1:{b_port}")],
-        connect: vec![format!("tcp/127.0.0.1:{a_port}")],
-        routes: routes(BridgeDirection::Import),
-        ..BridgeConfig::default()
-    };
-    let _bridge_a = a.start_bridge(cell_toml, &a_processes, &a_bridge)?;
-    let _bridge_b = b.start_bridge(cell_toml, &b_processes, &b_bridge)?;
+    let _bridge_a = a.start_bridge(cell_toml, &a_processes, &pair.a)?;
+    let _bridge_b = b.start_bridge(cell_toml, &b_processes, &pair.b)?;
     let node_a = CellNode::create("bench-host-a", &a.ipc)?;
     let node_b = CellNode::create("bench-host-b", &b.ipc)?;
     let mut out = Pair::open(&node_a, &node_b, skeleton)?;
@@ -139,12 +126,6 @@ fn measure(
         check_pattern(&f.pixels, f.header.sequence)
     })?;
     Ok(vec![skeleton_result, image_result])
-}
-
-fn free_port() -> Result<u16> {
-    let l =
-        std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port on 127.0.0.1")?;
-    Ok(l.local_addr()?.port())
 }
 
 /// One simulated host: its own iceoryx2 root and prefix.
