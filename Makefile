@@ -1,34 +1,41 @@
 # robotcell: two commands set up a fresh Debian 12 machine and run the cell.
-#   make demo   installs what is missing, builds, runs the simulated cell
-#   make test   installs what is missing, builds, runs every test
-#   make bench  the benchmarks (criterion and `cell bench`)
-#   make lint   cargo fmt --check and clippy -D warnings
+#   make demo        installs what is missing, builds, runs the simulated three-screw experiment
+#   make test        installs what is missing, builds, runs the fast tier of the tests
+#   make test-long   the long tier: real-time runs, full-size campaigns and benches
+#   make bench       the benchmarks (criterion and `cell bench`), on release binaries
+#   make lint        cargo fmt --check and clippy -D warnings
+#
+# The demo and both tiers share one build: the `checked` profile (release optimisation with
+# debug assertions and overflow checks, Cargo.toml), in target/checked.
 
 CARGO ?= cargo
+PROFILE := checked
+BIN := target/$(PROFILE)
 RELEASE := target/release
 
-.PHONY: deps build build-release test demo bench lint
+.PHONY: deps build build-release test test-long demo bench lint fmt-check clippy
 
 deps:
 	@./tools/install-deps.sh
 
 build: deps
-	$(CARGO) build --workspace --bins
+	$(CARGO) build --profile $(PROFILE) --workspace --bins
 
 build-release: deps
 	$(CARGO) build --release --workspace --bins
 
-# Unit and property tests run in debug (assert_no_alloc checks there); the integration tests
-# drive the release binaries, as a cell would run them. Every test binary runs even when one
-# fails, and the last line sums them all (the full output stays in target/test.log).
-test: build build-release
-	ROBOTCELL_BIN_DIR=$(CURDIR)/$(RELEASE) ./tools/test-summary.sh target/test.log \
-		$(CARGO) test --workspace --no-fail-fast
+# A tier is a choice of tests, never a looser assertion: the long tier is the tests marked
+# #[ignore = "long tier: ..."] (README, "Tests").
+test: build
+	ROBOTCELL_BIN_DIR=$(CURDIR)/$(BIN) ./tools/test-tier.sh fast
+
+test-long: build
+	ROBOTCELL_BIN_DIR=$(CURDIR)/$(BIN) ./tools/test-tier.sh long
 
 # The paper's experiment: three screws touched one after another (deploy/scenarios).
-demo: build-release
-	$(RELEASE)/cell check deploy/config/cell.toml deploy/scenarios/*.toml
-	$(RELEASE)/cell run --scenario deploy/scenarios/three_screws.toml --out out/three_screws
+demo: build
+	$(BIN)/cell check deploy/config/cell.toml deploy/scenarios/*.toml
+	$(BIN)/cell run --scenario deploy/scenarios/three_screws.toml --out out/three_screws
 
 bench: build-release
 	$(RELEASE)/cell bench ipc --json
@@ -36,6 +43,12 @@ bench: build-release
 	$(RELEASE)/cell bench run --json
 	$(CARGO) bench --workspace
 
-lint:
+fmt-check:
 	$(CARGO) fmt --all -- --check
-	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+# On the checked profile, so build scripts (OpenCV's binding generator among them) and their
+# outputs are those of the build.
+clippy: deps
+	$(CARGO) clippy --profile $(PROFILE) --workspace --all-targets -- -D warnings
+
+lint: fmt-check clippy

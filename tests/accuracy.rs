@@ -1,22 +1,38 @@
 //! Issue 20: where the tool lands on cells nobody tuned for. `cell eval accuracy` generates
 //! cells (grid, order, timing, noise, light, calibration errors, flank distance), fits the
 //! camera mount and teaches the approach where the mount is off, and runs each on simulated
-//! time. On the first four cells of seed 1 (one with its camera mount off) every screw must be
-//! touched without collision and every touch must land within 0.5 mm of the screw's axis.
-//! The full 20-cell bench stays out of `make test` (README, "Where the tool lands").
+//! time. On the first cells of seed 1 every screw must be touched without collision and every
+//! touch must land within 0.5 mm of the screw's axis: two cells in the fast tier, four (one
+//! with its camera mount off) in the long one. The full 20-cell bench is `cell eval accuracy`
+//! (README, "Where the tool lands").
 
 use cell_integration::{bin, shipped_config, Proc};
 use std::time::Duration;
 
 #[test]
+fn two_generated_cells_land_every_screw_within_half_a_millimetre() {
+    generated_cells_land_within_half_a_millimetre(2);
+}
+
+#[test]
+#[ignore = "long tier: the same bench on twice the cells, one of them with its camera mount off"]
 fn four_generated_cells_land_every_screw_within_half_a_millimetre() {
+    let cells = generated_cells_land_within_half_a_millimetre(4);
+    assert!(
+        cells.iter().any(|c| c["camera_off"] == true),
+        "no cell exercised the camera-mount calibration"
+    );
+}
+
+/// Runs the bench on the first `n` cells of seed 1 and checks every touch; returns the cells.
+fn generated_cells_land_within_half_a_millimetre(n: usize) -> Vec<serde_json::Value> {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("accuracy");
     let args: Vec<String> = [
         "eval",
         "accuracy",
         "--cells",
-        "4",
+        &n.to_string(),
         "--seed",
         "1",
         "--json",
@@ -51,11 +67,7 @@ fn four_generated_cells_land_every_screw_within_half_a_millimetre() {
     let all = &report["all"];
     println!("all: {all}");
     let cells = report["cells"].as_array().unwrap();
-    assert_eq!(cells.len(), 4);
-    assert!(
-        cells.iter().any(|c| c["camera_off"] == true),
-        "no cell exercised the camera-mount calibration"
-    );
+    assert_eq!(cells.len(), n);
     assert!(cells.iter().all(|c| c["error"].is_null()), "{text}");
     assert_eq!(all["screws_touched"], all["screws_total"], "{all}");
     assert_eq!(all["collisions"], 0, "{all}");
@@ -65,4 +77,5 @@ fn four_generated_cells_land_every_screw_within_half_a_millimetre() {
         "the worst touch is {max:.3} mm off the screw axis: {all}"
     );
     assert!(out.join("accuracy.png").is_file());
+    cells.clone()
 }

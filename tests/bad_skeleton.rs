@@ -5,7 +5,9 @@
 //! HA chase the jumps. The test prints the arm's motion in each run beside the clean run's
 //! (`cargo test --test bad_skeleton -- --nocapture` shows it).
 
-use cell_integration::{run_scenario_file, shipped_config, shipped_scenario, Isolation};
+use cell_integration::{
+    run_scenario_file, shared_run, shipped_config, shipped_scenario, Isolation,
+};
 use serde_json::Value;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -65,18 +67,36 @@ fn motion(s: &Value, key: &str) -> f64 {
     s["ha_motion"][key].as_f64().unwrap()
 }
 
-#[test]
-fn a_flickering_or_teleporting_skeleton_neither_shakes_the_arm_nor_is_chased() {
-    let clean = run(
-        &Isolation::new("bad_clean"),
+/// The clean run both glitched runs compare with (the shared three_screws run).
+fn clean() -> Value {
+    let shared = shared_run(
         &shipped_scenario("three_screws"),
+        &shipped_config(),
+        &["--no-tap"],
     );
-    report("clean", &clean);
-    let timeout_s = clean["duration_s"].as_f64().unwrap() + 5.0;
+    assert!(
+        shared.run.fault_halts().is_empty(),
+        "{}",
+        shared.run.summary
+    );
+    report("clean", &shared.run.summary);
+    shared.run.summary
+}
 
-    // (a) Valid and invalid frames in turn, from the first: the hold bridges every gap.
+/// Long enough for a glitched run: the clean run's length and 5 s.
+fn timeout_s(clean: &Value) -> f64 {
+    clean["duration_s"].as_f64().unwrap() + 5.0
+}
+
+/// (a) Valid and invalid frames in turn, from the first: the hold bridges every gap.
+#[test]
+fn a_flickering_skeleton_neither_shakes_the_arm_nor_ends_ha() {
+    let clean = clean();
     let iso = Isolation::new("bad_flicker");
-    let flicker = run(&iso, &glitched(&iso, "pattern = \"flicker\"", timeout_s));
+    let flicker = run(
+        &iso,
+        &glitched(&iso, "pattern = \"flicker\"", timeout_s(&clean)),
+    );
     report("flicker", &flicker);
     assert_eq!(flicker["screws_touched"], 3, "{flicker}");
     assert!(
@@ -95,8 +115,12 @@ fn a_flickering_or_teleporting_skeleton_neither_shakes_the_arm_nor_is_chased() {
         flicker["ha_episode_s"]["episodes"], clean["ha_episode_s"]["episodes"],
         "stop-and-go: {flicker}"
     );
+}
 
-    // (b) From the middle of the first HA episode, the hand jumps every second frame.
+/// (b) From the middle of the first HA episode, the hand jumps every second frame.
+#[test]
+fn a_teleporting_hand_is_not_chased() {
+    let clean = clean();
     let steps = transitions(&clean);
     let first = steps
         .iter()
@@ -106,7 +130,7 @@ fn a_flickering_or_teleporting_skeleton_neither_shakes_the_arm_nor_is_chased() {
     let from_s = (start + end) / 2.0;
     let iso = Isolation::new("bad_teleport");
     let glitch = format!("pattern = \"teleport\"\nfrom_s = {from_s:.2}\nteleport_m = {TELEPORT_M}");
-    let teleport = run(&iso, &glitched(&iso, &glitch, timeout_s));
+    let teleport = run(&iso, &glitched(&iso, &glitch, timeout_s(&clean)));
     report("teleport", &teleport);
     let jumped = transitions(&teleport);
     // The confirmed track holds its point, rejects every jump, and ends as the clean run's.

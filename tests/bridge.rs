@@ -89,7 +89,8 @@ fn summary(p: &mut Proc) -> serde_json::Value {
 }
 
 #[test]
-fn a_skeleton_crosses_with_its_sequence_and_source_time_and_a_dead_bridge_goes_stale() {
+fn a_skeleton_crosses_with_its_sequence_and_source_time_and_a_dead_bridge_goes_stale_in_real_time()
+{
     let mut h = two_hosts("br_cross");
     let node_a =
         CellNode::create("kinect", &IpcSettings::new(&h.a.root, &h.a.prefix).unwrap()).unwrap();
@@ -200,7 +201,7 @@ fn a_skeleton_crosses_with_its_sequence_and_source_time_and_a_dead_bridge_goes_s
 }
 
 #[test]
-fn bench_bridge_reports_both_paths_for_a_skeleton_and_a_frame() {
+fn bench_bridge_reports_both_paths_for_a_skeleton_and_a_frame_in_real_time() {
     let config = cell_integration::shipped_config();
     let out = std::process::Command::new(bin("cell"))
         .args([
@@ -256,7 +257,7 @@ fn bench_bridge_reports_both_paths_for_a_skeleton_and_a_frame() {
 }
 
 #[test]
-fn garbage_and_other_layouts_are_refused_counted_and_survived() {
+fn garbage_and_other_layouts_are_refused_counted_and_survived_in_real_time() {
     let mut h = two_hosts("br_garbage");
     let key = "robotcell/sim-cell/kinect/skeleton";
     let mut c = zenoh::Config::default();

@@ -3,11 +3,12 @@
 //! config split by `cell_runtime::hosts::host_config`, on its own iceoryx2 root and prefix.
 //! kinect/skeleton crosses from A to B, and world/truth (which the simulated Kinect observes)
 //! from B to A, over Zenoh on 127.0.0.1. The bridges refuse simulated time, so this runs on
-//! real time, and re-runs once when it meets a machine pause (an `Overrun` halt).
+//! real time, and re-runs once when a halt coincides with a measured machine stall.
 
 use cell_integration::hosts::{shipped_processes_but, write_config, write_config_for, BridgePair};
 use cell_integration::{
-    retry_once_after_overrun, start_scenario, started_pid, Attempt, Isolation, Proc,
+    fault_halt_reason, first_fault_halt, retry_once_after_machine_stall, start_scenario,
+    started_pid, Attempt, Isolation, Proc,
 };
 use cell_runtime::hosts::BRIDGE_PROCESS;
 use cell_runtime::node::{CellNode, IpcSettings};
@@ -83,31 +84,28 @@ impl RemoteKinect {
     }
 }
 
-fn overrun(log: &str) -> Option<String> {
-    log.lines()
-        .find(|l| l.contains("FAULT HALT: Overrun"))
-        .map(str::to_string)
-}
-
 #[test]
-fn a_cell_with_its_kinect_on_another_host_touches_every_screw_and_halts_when_the_link_dies() {
-    retry_once_after_overrun("remote kinect, 3 of 3", |k| {
+#[ignore = "long tier: two full real-time runs across two hosts; bridge.rs covers the bridge"]
+fn a_cell_with_its_kinect_on_another_host_touches_every_screw_and_halts_when_the_link_dies_in_real_time(
+) {
+    retry_once_after_machine_stall("remote kinect, 3 of 3", |k| {
         three_of_three(&format!("rk{k}"))
     });
-    retry_once_after_overrun("remote kinect, bridge kill in HA", |k| {
+    retry_once_after_machine_stall("remote kinect, bridge kill in HA", |k| {
         bridge_kill_in_ha(&format!("rkk{k}"))
     });
 }
 
 fn three_of_three(test: &str) -> Attempt<()> {
+    let started = Instant::now();
     let mut cells = start(test);
     let deadline = Instant::now() + Duration::from_secs(300);
     while cells.cell_b.try_exit().is_none() && Instant::now() < deadline {
         let _ = cells.cell_b.next_line(Duration::from_millis(200));
     }
     let (summary, log) = cells.finish();
-    if let Some(line) = overrun(&log) {
-        return Attempt::MetOverrun(line);
+    if let Some(halted) = first_fault_halt(&summary, started, &log) {
+        return halted;
     }
     assert_eq!(summary["collisions"], 0, "{summary}\n{log}");
     assert_eq!(summary["screws_touched"], 3, "{summary}\n{log}");
@@ -140,10 +138,12 @@ fn bridge_kill_in_ha(test: &str) -> Attempt<()> {
         }
         l.contains("-> HA").then_some(Ok(()))
     });
-    match in_ha {
-        Err(line) if line.contains("Overrun") => return Attempt::MetOverrun(line),
-        Err(line) => panic!("a fault halt before HA: {line}"),
-        Ok(()) => {}
+    if let Err(line) = in_ha {
+        return Attempt::Halted {
+            reason: fault_halt_reason(&line).unwrap_or_default(),
+            at: Instant::now(),
+            seen: format!("a fault halt before HA: {line}"),
+        };
     }
     // Some way into the hand's approach, while skeletons come from A.
     std::thread::sleep(Duration::from_millis(300));

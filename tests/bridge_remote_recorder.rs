@@ -33,7 +33,7 @@ fn robot_states(file: &Path) -> (BTreeMap<u64, Vec<u8>>, BTreeMap<String, String
 }
 
 #[test]
-fn a_tap_on_another_host_records_what_the_cell_published() {
+fn a_tap_on_another_host_records_what_the_cell_published_in_real_time() {
     let (a, b) = (Isolation::new("rrec_a"), Isolation::new("rrec_b"));
     // Every stream B's processes publish, but the raw frames. B is the pair's exporting
     // side (its `a`), A the importing one.
@@ -93,11 +93,11 @@ fn a_tap_on_another_host_records_what_the_cell_published() {
     let bridge_summary = bridge_a.seen.iter().find_map(|l| event(l, "summary"));
 
     // The independent reader accepts the remote recording.
-    let validator = std::process::Command::new("python3")
+    let validator = std::process::Command::new(cell_integration::mcap_python())
         .arg(workspace().join("tools/recorder/validate_mcap.py"))
         .arg(&remote)
         .output()
-        .expect("python3");
+        .expect("the mcap reader's python");
     assert!(
         validator.status.success(),
         "validate_mcap.py: {}{}",

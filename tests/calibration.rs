@@ -5,7 +5,7 @@
 //! calibration is the shipped one) gives today, so a change to vision or to SA that moves where
 //! SA ends fails here instead of moving every touch aside.
 
-use cell_integration::{bin, run_scenario, shipped_config, workspace, Isolation, Proc};
+use cell_integration::{bin, run_scenario_with, shipped_config, workspace, Isolation, Proc};
 use shared_types::config::CellConfig;
 use std::path::Path;
 use std::time::Duration;
@@ -101,11 +101,13 @@ fn the_fitted_mount_and_taught_approach_seat_the_tool_on_every_screw() {
         "fitted E_T_C is {off:?} from the truth"
     );
 
-    let run = run_scenario(
+    let run = run_scenario_with(
         &iso,
         "calibration_error",
         &calibrated,
+        &["--no-tap"],
         Duration::from_secs(600),
+        |_| {},
     );
     let log = &run.log;
     run.assert_all_touched(3, 0.5);

@@ -57,6 +57,7 @@ fn assert_children_gone(chaos: &Proc) {
 }
 
 #[test]
+#[ignore = "long tier: the full matrix, every cell once; the fast tier injects every fault kind"]
 fn every_cell_of_the_matrix_shows_its_expected_outcome_on_simulated_time() {
     let iso = Isolation::new("chaos_matrix");
     let out = iso.dir.path().join("chaos");

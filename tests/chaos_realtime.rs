@@ -2,15 +2,17 @@
 //! --realtime`), alone in its test binary.
 
 use cell_integration::{
-    bin, is_running, retry_once_after_overrun, started_pid, workspace, Attempt, Isolation, Proc,
+    bin, is_running, retry_once_after_machine_stall, started_pid, workspace, Attempt, Isolation,
+    Proc,
 };
 use std::time::Duration;
 
 /// On real time: a short campaign, the wall-clock evidence. A machine pause that halts the
 /// cell is recorded as one; the campaign then runs once more.
 #[test]
+#[ignore = "long tier: the real-time campaign"]
 fn a_short_campaign_on_real_time_halts_in_budget_and_recovers() {
-    retry_once_after_overrun("chaos", |k| realtime(&format!("chaos_rt{k}")));
+    retry_once_after_machine_stall("chaos", |k| realtime(&format!("chaos_rt{k}")));
 }
 
 fn realtime(name: &str) -> Attempt<()> {

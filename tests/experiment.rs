@@ -7,20 +7,16 @@
 //! (noisy_kinect_fast.toml). Issue 13: every topic and message path that the shipped Foxglove
 //! layout names exists in the experiment's recording.
 
-use cell_integration::{bin, run_scenario, shipped_config, shipped_scenario, Isolation};
+use cell_integration::{
+    bin, run_scenario, run_scenario_with, shared_run, shipped_config, shipped_scenario, Isolation,
+};
 use shared_types::scenario::Scenario;
 use std::time::Duration;
 
 #[test]
 fn three_screws_are_touched_without_collision() {
-    let iso = Isolation::new("three");
-    assert_eq!(iso.shm_files(), Vec::<String>::new(), "a fresh prefix");
-    let run = run_scenario(
-        &iso,
-        "three_screws",
-        &shipped_config(),
-        Duration::from_secs(600),
-    );
+    let shared = shared_run(&shipped_scenario("three_screws"), &shipped_config(), &[]);
+    let run = &shared.run;
     let (summary, log) = (&run.summary, &run.log);
     assert_eq!(summary["screws_total"], 3, "{summary}");
     // Issue 20: on the exactly calibrated cell, within half a millimetre (the paper's 5 mm).
@@ -71,8 +67,8 @@ fn three_screws_are_touched_without_collision() {
         run.status
     );
     // A one-shot run removes its own shared memory when it ends.
-    assert_eq!(iso.shm_files(), Vec::<String>::new(), "left in /dev/shm");
-    layout_names_only_what_the_recording_holds(&iso.dir.path().join("out/cell.mcap"));
+    assert_eq!(shared.shm_left, Vec::<String>::new(), "left in /dev/shm");
+    layout_names_only_what_the_recording_holds(&shared.out.join("cell.mcap"));
 }
 
 /// Every string of the layout that starts with `/` is a topic, or a topic and a message path
@@ -181,11 +177,13 @@ fn layout_names_only_what_the_recording_holds(mcap_path: &std::path::Path) {
 #[test]
 fn screws_the_camera_did_not_see_go_in_are_served() {
     let iso = Isolation::new("inplace");
-    let run = run_scenario(
+    let run = run_scenario_with(
         &iso,
         "screws_in_place",
         &shipped_config(),
+        &["--no-tap"],
         Duration::from_secs(600),
+        |_| {},
     );
     let summary = &run.summary;
     assert_eq!(summary["screws_total"], 4, "{summary}");

@@ -4,7 +4,7 @@
 //! no collision, and once the launcher has restarted the camera and `cell rearm` is given, the
 //! run completes.
 
-use cell_integration::{bin, retry_once_after_overrun, workspace, Attempt, Isolation, Proc};
+use cell_integration::{bin, retry_once_after_machine_stall, workspace, Attempt, Isolation, Proc};
 use cell_runtime::clock::monotonic_ns;
 use cell_runtime::node::{CellNode, IpcSettings};
 use shared_types::config::CellConfig;
@@ -27,8 +27,9 @@ fn started(line: &str, name: &str) -> Option<i32> {
 
 /// On real time: the budgets are the deployed ones.
 #[test]
-fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run() {
-    retry_once_after_overrun("fault_camera", |k| camera_kill(&format!("camkill{k}")));
+#[ignore = "long tier: a full real-time run; a camera killed in SA is covered on simulated time by blackbox.rs and top.rs"]
+fn killing_the_camera_in_sa_halts_the_arm_and_a_rearm_resumes_the_run_in_real_time() {
+    retry_once_after_machine_stall("fault_camera", |k| camera_kill(&format!("camkill{k}")));
 }
 
 fn camera_kill(name: &str) -> Attempt<()> {

@@ -3,7 +3,7 @@
 //! (its robot state goes stale). The test plays the supervisor and the Kinect, so the real
 //! `cell-controller` and `cell-world-sim` move the arm in HA before the kill.
 
-use cell_integration::{bin, retry_once_after_overrun, workspace, Attempt, Isolation, Proc};
+use cell_integration::{bin, retry_once_after_machine_stall, workspace, Attempt, Isolation, Proc};
 use cell_runtime::clock::monotonic_ns;
 use cell_runtime::node::{CellNode, IpcSettings};
 use shared_types::config::CellConfig;
@@ -88,7 +88,7 @@ fn moving(state: &shared_types::samples::RobotState) -> bool {
 }
 
 #[test]
-fn a_killed_controller_leaves_the_robot_to_stop_itself() {
+fn a_killed_controller_leaves_the_robot_to_stop_itself_in_real_time() {
     let mut rig = rig("ctlkill");
     let mut state = rig.node.latest(&streams::ROBOT_STATE, None).unwrap();
     let mut killed_ns = None;
@@ -147,7 +147,7 @@ fn a_killed_controller_leaves_the_robot_to_stop_itself() {
 }
 
 #[test]
-fn a_killed_world_sim_makes_the_controller_halt() {
+fn a_killed_world_sim_makes_the_controller_halt_in_real_time() {
     let mut rig = rig("simkill");
     let mut status = rig.node.every(&streams::CONTROLLER_STATUS).unwrap();
     let mut state = rig.node.latest(&streams::ROBOT_STATE, None).unwrap();
@@ -212,8 +212,8 @@ fn worst_step(commands: &[shared_types::samples::RobotCommand], period_s: f64) -
 /// behind the commands it was sent, clamps them and counts that: a robot frozen in place is
 /// where no command of a moving arm can be. The count is printed, not asserted.)
 #[test]
-fn a_frozen_robot_state_at_speed_halts_without_a_step_back() {
-    let (reason, worst, violations) = retry_once_after_overrun("frozen robot state", |k| {
+fn a_frozen_robot_state_at_speed_halts_without_a_step_back_in_real_time() {
+    let (reason, worst, violations) = retry_once_after_machine_stall("frozen robot state", |k| {
         let rig = rig(&format!("simstop{k}"));
         let mut status = rig.node.every(&streams::CONTROLLER_STATUS).unwrap();
         let mut commands = rig.node.every(&streams::ROBOT_COMMAND).unwrap();
@@ -366,14 +366,14 @@ fn frozen_driver(case: &str, frozen_source: bool) -> Attempt<FrozenOutcome> {
 /// The controller latches `RobotStateStale` for (a) within the budget, `TrackingError` for
 /// (b) once the commands are further than the robot can lag.
 #[test]
-fn a_driver_that_republishes_a_frozen_state_is_halted() {
+fn a_driver_that_republishes_a_frozen_state_is_halted_in_real_time() {
     let config: CellConfig =
         cell_runtime::config::load(&workspace().join("deploy/config/cell.toml")).unwrap();
     let budget = config
         .staleness_budget_ns(streams::ROBOT_STATE.spec)
         .unwrap();
     let tick_s = 1.0 / config.controller.rate_hz;
-    let (reason, after_ns, _) = retry_once_after_overrun("frozen source time", |k| {
+    let (reason, after_ns, _) = retry_once_after_machine_stall("frozen source time", |k| {
         frozen_driver(&format!("frozensrc{k}"), true)
     });
     println!(
@@ -382,7 +382,7 @@ fn a_driver_that_republishes_a_frozen_state_is_halted() {
     );
     assert_eq!(reason, Some(HaltReason::RobotStateStale));
     assert!(after_ns <= budget + 2_000_000 + VM_SLACK_NS, "halted late");
-    let (reason, after_ns, off_s) = retry_once_after_overrun("frozen position", |k| {
+    let (reason, after_ns, off_s) = retry_once_after_machine_stall("frozen position", |k| {
         frozen_driver(&format!("frozenpos{k}"), false)
     });
     println!(

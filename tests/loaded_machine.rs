@@ -4,7 +4,8 @@
 //! hog must really have taken CPU, or the test proves nothing.
 
 use cell_integration::{
-    retry_once_after_overrun, run_scenario_with, shipped_config, Attempt, Isolation,
+    first_fault_halt, retry_once_after_machine_stall, run_scenario_with, shipped_config, Attempt,
+    Isolation,
 };
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -40,8 +41,9 @@ impl Drop for Hog {
 
 /// On real time: a hog on simulated time would prove nothing.
 #[test]
-fn a_cpu_hog_beside_the_cell_causes_no_fault_halt() {
-    retry_once_after_overrun("loaded_machine", |k| loaded_run(&format!("loaded{k}")));
+#[ignore = "long tier: a full real-time run beside a CPU hog"]
+fn a_cpu_hog_beside_the_cell_causes_no_fault_halt_in_real_time() {
+    retry_once_after_machine_stall("loaded_machine", |k| loaded_run(&format!("loaded{k}")));
 }
 
 fn loaded_run(name: &str) -> Attempt<()> {
@@ -58,15 +60,10 @@ fn loaded_run(name: &str) -> Attempt<()> {
     );
     let (wall, hog_cpu) = (start.elapsed().as_secs_f64(), hog.cpu_s());
     drop(hog);
-    let overruns: Vec<_> = run
-        .fault_halts()
-        .into_iter()
-        .filter(|(_, r)| r == "Overrun")
-        .collect();
-    if !overruns.is_empty() {
-        return Attempt::MetOverrun(format!("{overruns:?}"));
-    }
     let (summary, log) = (&run.summary, &run.log);
+    if let Some(halted) = first_fault_halt(summary, start, log) {
+        return halted;
+    }
     assert_eq!(summary["clock"], "realtime", "{summary}");
     assert!(
         hog_cpu >= 0.25 * wall,

@@ -587,7 +587,7 @@ fn truncated_or_corrupt_recordings_get_clear_errors() {
 }
 
 #[test]
-fn replay_republishes_recorded_payloads_with_their_spacing() {
+fn replay_republishes_recorded_payloads_with_their_spacing_in_real_time() {
     let iso = Isolation::new("rec_replay");
     let ipc = IpcSettings::new(&iso.root, &iso.prefix).unwrap();
     let out = iso.dir.path().join("kinect.mcap");

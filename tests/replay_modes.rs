@@ -1,7 +1,8 @@
 //! Issue 7: replaying a recorded run's perception (camera/image and kinect/skeleton) into a
 //! cell without its camera and Kinect drives the real screw vision, supervisor and controller
 //! through the same sequence of SA and CT transitions, screw by screw, as the recorded run.
-//! Both cells run on simulated time; the replayed one is paced to the wall (`--pace
+//! The recorded run is the shared three_screws run (`cell_integration::shared_run`). Both
+//! cells run on simulated time; the replayed one is paced to the wall (`--pace
 //! realtime`), as the replay is.
 //!
 //! Issue 13: the recording it replays holds the camera as JPEG only (`cell run`'s default).
@@ -9,7 +10,7 @@
 //! Issue 18, path 6: that cell was started for replay (`controller.accept_replayed_input`).
 //! The same replay into a cell that was not latches `ReplayedInput` and never leaves Halt.
 
-use cell_integration::{bin, workspace, Isolation, Proc};
+use cell_integration::{bin, shared_run, workspace, Isolation, Proc};
 use std::path::Path;
 use std::time::Duration;
 
@@ -76,20 +77,28 @@ fn replay_args(iso: &Isolation, mcap: &Path, config: &Path) -> Vec<String> {
     args
 }
 
-#[test]
-fn replayed_perception_reproduces_the_mode_sequence() {
-    let recorded = Isolation::new("rec");
-    let a = recorded.dir.path().join("a");
-    let config = workspace().join("deploy/config/cell.toml");
-    let mut first = Proc::start(&bin("cell"), &run_args(&recorded, &config, &a, &[]));
-    assert!(
-        first.wait_exit(Duration::from_secs(600)).success(),
-        "the recorded run failed"
+/// The recorded run (the shared three_screws run, recorder on): its summary and recording.
+fn recorded() -> (serde_json::Value, std::path::PathBuf) {
+    let shared = shared_run(
+        &workspace().join("deploy/scenarios/three_screws.toml"),
+        &workspace().join("deploy/config/cell.toml"),
+        &[],
     );
-    let original = summary(&a);
-    let duration = original["duration_s"].as_f64().unwrap();
+    assert!(shared.run.status.success(), "the recorded run failed");
+    (shared.run.summary, shared.out.join("cell.mcap"))
+}
+
+/// `--duration` for a replayed cell: an upper bound only, the test stops the cell once the
+/// replay is done (or the cell has refused it).
+fn replayed_duration(original: &serde_json::Value) -> String {
+    format!("{:.1}", original["duration_s"].as_f64().unwrap() + 30.0)
+}
+
+#[test]
+fn replayed_perception_reproduces_the_mode_sequence_in_real_time() {
+    let (original, mcap) = recorded();
     // Issue 13: the replay works from what `cell run` keeps by default, JPEG frames only.
-    let bytes = std::fs::read(a.join("cell.mcap")).unwrap();
+    let bytes = std::fs::read(&mcap).unwrap();
     let channels = mcap::Summary::read(&bytes).unwrap().unwrap().channels;
     let camera: Vec<(&str, &str)> = channels
         .values()
@@ -105,8 +114,7 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     let replayed = Isolation::new("rep");
     let b = replayed.dir.path().join("b");
     let reduced = config_without_sensors(replayed.dir.path(), true);
-    // An upper bound only: the test stops the cell once the replay is done.
-    let d = format!("{:.1}", duration + 30.0);
+    let d = replayed_duration(&original);
     let mut second = Proc::start(
         &bin("cell"),
         // The replay is paced by the wall, so the replayed cell's simulated time is too.
@@ -120,10 +128,7 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     second.wait_for(Duration::from_secs(60), "arming", |l| {
         l.contains("controller armed").then_some(())
     });
-    let mut replay = Proc::start(
-        &bin("cell"),
-        &replay_args(&replayed, &a.join("cell.mcap"), &reduced),
-    );
+    let mut replay = Proc::start(&bin("cell"), &replay_args(&replayed, &mcap, &reduced));
     assert!(
         replay.wait_exit(Duration::from_secs(600)).success(),
         "cell replay failed"
@@ -137,12 +142,16 @@ fn replayed_perception_reproduces_the_mode_sequence() {
         sa_ct(&original),
         "recorded:\n{original}\nreplayed:\n{again}"
     );
-    drop(second);
+}
 
-    // Path 6: a cell that was not started for replay refuses the same recording.
+/// Path 6: a cell that was not started for replay refuses the same recording.
+#[test]
+fn a_cell_not_started_for_replay_refuses_a_replay_in_real_time() {
+    let (original, mcap) = recorded();
     let live = Isolation::new("live");
     let c = live.dir.path().join("c");
     let not_for_replay = config_without_sensors(live.dir.path(), false);
+    let d = replayed_duration(&original);
     let mut third = Proc::start(
         &bin("cell"),
         &run_args(
@@ -155,10 +164,7 @@ fn replayed_perception_reproduces_the_mode_sequence() {
     third.wait_for(Duration::from_secs(60), "arming", |l| {
         l.contains("controller armed").then_some(())
     });
-    let _replay = Proc::start(
-        &bin("cell"),
-        &replay_args(&live, &a.join("cell.mcap"), &not_for_replay),
-    );
+    let _replay = Proc::start(&bin("cell"), &replay_args(&live, &mcap, &not_for_replay));
     third.wait_for(Duration::from_secs(120), "the ReplayedInput latch", |l| {
         l.contains("FAULT HALT: ReplayedInput").then_some(())
     });

@@ -1,14 +1,15 @@
-//! Issue 12: the simulated cell runs on world_sim's clock, in lockstep.
-//! - Two runs of the experiment give the same summary, `wall` aside, to the last digit.
-//! - Pausing every process of the cell three times for 1.5 s changes nothing: 3 of 3, no
-//!   fault halt, the same summary as an unpaused run.
-//! - The other shipped scenarios pass on simulated time.
+//! The simulated cell runs on world_sim's clock, in lockstep.
+//! - Two runs of the experiment give the same summary, `wall` aside, to the last digit (one
+//!   of them is the shared run, `cell_integration::shared_run`, that other tests read too).
+//! - Pausing every process of the cell three times for 1.5 s, while it runs, changes nothing:
+//!   3 of 3, no fault halt, the same summary as an unpaused run.
+//! - The other shipped scenarios pass on simulated time (long tier).
 //! - A participant that stops reporting is dropped after the stall budget, and the launcher
 //!   says so.
 
 use cell_integration::{
-    run_scenario, run_scenario_with, shipped_config, start_scenario, started_pid, Isolation, Proc,
-    ScenarioRun,
+    is_running, run_scenario, run_scenario_with, shared_run, shipped_config, shipped_scenario,
+    start_scenario, started_pid, Isolation, Proc, ScenarioRun,
 };
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -23,9 +24,9 @@ fn assert_clean_sim_run(run: &ScenarioRun) {
 
 #[test]
 fn two_runs_of_the_experiment_are_the_same_run() {
-    let (a, b) = (Isolation::new("det_a"), Isolation::new("det_b"));
     let config = shipped_config();
-    let first = run_scenario_with(&a, "three_screws", &config, &["--no-tap"], TIMEOUT, |_| {});
+    let first = shared_run(&shipped_scenario("three_screws"), &config, &["--no-tap"]).run;
+    let b = Isolation::new("det_b");
     let second = run_scenario_with(&b, "three_screws", &config, &["--no-tap"], TIMEOUT, |_| {});
     assert_clean_sim_run(&first);
     assert_eq!(
@@ -40,8 +41,21 @@ fn two_runs_of_the_experiment_are_the_same_run() {
     );
 }
 
+/// The state letter of `/proc/PID/stat` (`T` when stopped), if the process exists.
+fn process_state(pid: i32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat[stat.rfind(')')? + 1..].trim_start().chars().next()
+}
+
+/// Reads every line the launcher printed before it was stopped.
+fn drain(cell: &mut Proc) {
+    while cell.next_line(Duration::ZERO).is_some() {}
+}
+
 /// Stops (SIGSTOP) every process of the cell at three moments drawn from `seed`, each for
-/// 1.5 s, then lets them go on (SIGCONT).
+/// 1.5 s, then lets them go on (SIGCONT). Each pause must find every process running, stop
+/// each of them (`T` in /proc), and be followed by the cell moving on: a pause that came
+/// after the run ended would prove nothing.
 fn pause_three_times(cell: &mut Proc, processes: usize, seed: u64) {
     let mut pids = vec![cell.pid()];
     cell.wait_for(Duration::from_secs(60), "every process started", |line| {
@@ -62,22 +76,38 @@ fn pause_three_times(cell: &mut Proc, processes: usize, seed: u64) {
         let gap = draw();
         std::thread::sleep(gap);
         for &pid in &pids {
+            assert!(is_running(pid), "pause {k}: pid {pid} is not running");
             // SAFETY: the launcher is our child and the rest are its children, all started
             // for this test; signalled by pid.
             unsafe { libc::kill(pid, libc::SIGSTOP) };
         }
-        eprintln!("pause {k}: every process stopped for 1.5 s, {gap:?} after the last one");
-        std::thread::sleep(Duration::from_millis(1500));
+        std::thread::sleep(Duration::from_millis(100));
+        for &pid in &pids {
+            assert_eq!(
+                process_state(pid),
+                Some('T'),
+                "pause {k}: pid {pid} did not stop"
+            );
+        }
+        drain(cell);
+        std::thread::sleep(Duration::from_millis(1400));
         for &pid in &pids {
             // SAFETY: as above.
             unsafe { libc::kill(pid, libc::SIGCONT) };
         }
+        eprintln!("pause {k}: every process stopped for 1.5 s, {gap:?} after the last one");
     }
+    // The cell still had work to do after the last pause: it changes mode again.
+    cell.wait_for(
+        Duration::from_secs(120),
+        "a mode change after the last pause (did the run end before it?)",
+        |l| l.contains("mode ").then_some(()),
+    );
 }
 
 #[test]
 fn pausing_the_whole_cell_changes_nothing() {
-    let (calm, paused) = (Isolation::new("calm"), Isolation::new("paused"));
+    let paused = Isolation::new("paused");
     let config = shipped_config();
     let processes = cell_runtime::config::load::<shared_types::config::CellConfig>(&config)
         .unwrap()
@@ -89,14 +119,7 @@ fn pausing_the_whole_cell_changes_nothing() {
         .unwrap()
         .as_nanos() as u64;
     eprintln!("pause moments drawn from seed {seed}");
-    let reference = run_scenario_with(
-        &calm,
-        "three_screws",
-        &config,
-        &["--no-tap"],
-        TIMEOUT,
-        |_| {},
-    );
+    let reference = shared_run(&shipped_scenario("three_screws"), &config, &["--no-tap"]).run;
     let run = run_scenario_with(
         &paused,
         "three_screws",
@@ -114,6 +137,7 @@ fn pausing_the_whole_cell_changes_nothing() {
 }
 
 #[test]
+#[ignore = "long tier: two more full scenario runs of behaviour the fast tier covers"]
 fn the_noisy_and_the_dim_scenarios_pass_on_simulated_time() {
     for name in ["noisy_kinect", "dim_light"] {
         let iso = Isolation::new(name);

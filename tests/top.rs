@@ -68,7 +68,7 @@ fn stream<'a>(snapshot: &'a Value, name: &str) -> &'a Value {
 }
 
 #[test]
-fn once_json_sees_every_stream_at_its_rate_and_then_the_killed_camera() {
+fn once_json_sees_every_stream_at_its_rate_and_then_the_killed_camera_in_real_time() {
     let iso = Isolation::new("top_once");
     let config = config_without_quick_restarts(&iso);
     let (mut cell, camera) = start_paced_cell(&iso, &config);
@@ -191,7 +191,7 @@ impl Drop for Tmux {
 }
 
 #[test]
-fn the_terminal_ui_waits_for_the_cell_shows_it_and_quits_on_q() {
+fn the_terminal_ui_waits_for_the_cell_shows_it_and_quits_on_q_in_real_time() {
     let iso = Isolation::new("top_tmux");
     let config = shipped_config();
     let exit_file = iso.dir.path().join("top.exit");
@@ -253,7 +253,7 @@ fn top_command(iso: &Isolation, config: &Path, extra: &[&str], exit_file: &Path)
 }
 
 #[test]
-fn r_then_y_rearms_a_latched_cell_once_its_inputs_are_healthy() {
+fn r_then_y_rearms_a_latched_cell_once_its_inputs_are_healthy_in_real_time() {
     let iso = Isolation::new("top_rearm");
     let config = shipped_config();
     let (mut cell, camera) = start_paced_cell(&iso, &config);

@@ -3,8 +3,9 @@
 # OpenCV (libopencv-dev), clang/libclang (for the opencv crate's binding generator),
 # systemd-analyze (the unit tests verify deploy/systemd) and tmux (the test of `cell top`'s
 # terminal UI drives it in a tmux pane), and the PyPI `mcap` reader that
-# tools/recorder/validate_mcap.py uses (tests/bridge_remote_recorder.rs runs it).
-# Debian 12; runs apt-get as root, or through sudo.
+# tools/recorder/validate_mcap.py uses (CI and tests/bridge_remote_recorder.rs run it), in a
+# venv of its own at target/pyenv: a stock Debian 12 python3 refuses pip installs outside one
+# (PEP 668). Debian 12; runs apt-get as root, or through sudo.
 set -euo pipefail
 
 missing=()
@@ -14,14 +15,16 @@ ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || missing+=(libclang-dev)
 command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
 command -v systemd-analyze >/dev/null 2>&1 || missing+=(systemd)
 command -v tmux >/dev/null 2>&1 || missing+=(tmux)
-command -v python3 >/dev/null 2>&1 || missing+=(python3 python3-pip)
+command -v python3 >/dev/null 2>&1 || missing+=(python3)
+python3 -c 'import ensurepip, venv' 2>/dev/null || missing+=(python3-venv)
 
-# Debian's own python3 refuses pip installs outside a venv (PEP 668) unless told.
+cd "$(dirname "$0")/.."
+pyenv=target/pyenv
 install_mcap() {
-    python3 -c 'import mcap' 2>/dev/null && return 0
-    echo "install-deps: installing the PyPI mcap reader"
-    python3 -m pip install --quiet mcap 2>/dev/null ||
-        python3 -m pip install --quiet --break-system-packages mcap
+    "$pyenv/bin/python3" -c 'import mcap' 2>/dev/null && return 0
+    echo "install-deps: installing the PyPI mcap reader in $pyenv"
+    python3 -m venv "$pyenv"
+    "$pyenv/bin/python3" -m pip install --quiet --disable-pip-version-check mcap
 }
 
 if [ ${#missing[@]} -eq 0 ]; then

@@ -1,24 +1,31 @@
 #!/usr/bin/env bash
 # Runs a test command, keeps its output in a log, and ends with one line summed over every
-# test binary: "N passed, N failed, N ignored", then each failed test by name. Exits with the
-# command's status. Usage: tools/test-summary.sh LOG COMMAND...
+# test binary: "N passed, N failed, N ignored", then each failed test by name. Reads both
+# `cargo test`'s and cargo-nextest's output. Exits with the command's status.
+# Usage: tools/test-summary.sh LOG LABEL COMMAND...
 set -uo pipefail
 log=$1
-shift
+label=$2
+shift 2
 mkdir -p "$(dirname "$log")"
 "$@" 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 awk '
-  /^test result:/ {
-    for (i = 1; i <= NF; i++) {
-      if ($(i) ~ /^passed;?$/) passed += $(i - 1)
-      if ($(i) ~ /^failed;?$/) failed += $(i - 1)
-      if ($(i) ~ /^ignored;?$/) ignored += $(i - 1)
-    }
+  function count(word,   i) {
+    for (i = 2; i <= NF; i++) if ($(i) ~ ("^" word "[;,]?$")) return $(i - 1)
+    return 0
   }
+  # cargo test: one result line per test binary.
+  /^test result:/ { passed += count("passed"); failed += count("failed"); ignored += count("ignored") }
   /^test .* \.\.\. FAILED$/ { names = names "\n  " $2 }
-  END {
-    printf "make test: %d passed, %d failed, %d ignored (log: %s)%s\n", passed, failed, ignored, LOG, names
+  # cargo-nextest: one summary line for the whole run, then the failures by name.
+  /^ *Summary \[.*tests? run:/ {
+    nextest = 1
+    passed = count("passed"); failed = count("failed") + count("out"); ignored = count("skipped")
   }
-' LOG="$log" "$log"
+  nextest && /^ *(FAIL|TIMEOUT|SIGSEGV|SIGABRT|ABORT) \[/ { names = names "\n  " $(NF - 1) " " $NF }
+  END {
+    printf "%s: %d passed, %d failed, %d ignored (log: %s)%s\n", LABEL, passed, failed, ignored, LOG, names
+  }
+' LOG="$log" LABEL="$label" "$log"
 exit "$status"

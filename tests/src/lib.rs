@@ -17,25 +17,45 @@ pub fn workspace() -> PathBuf {
 }
 
 /// Environment variable naming the directory of the binaries under test. `make test` points it
-/// at the release build, so the end-to-end runs see real-time behaviour, not debug-build speed.
+/// at the `checked` build (optimised, with debug assertions), so the end-to-end runs see
+/// real-time behaviour, not debug-build speed.
 pub const BIN_DIR_ENV: &str = "ROBOTCELL_BIN_DIR";
 
-/// A binary of the workspace: from `$ROBOTCELL_BIN_DIR`, else the target directory of this test.
-pub fn bin(name: &str) -> PathBuf {
-    let dir = match std::env::var_os(BIN_DIR_ENV) {
+/// The directory of the binaries under test: `$ROBOTCELL_BIN_DIR`, else the target directory
+/// of this test.
+pub fn bin_dir() -> PathBuf {
+    match std::env::var_os(BIN_DIR_ENV) {
         Some(dir) => PathBuf::from(dir),
         None => {
             let exe = std::env::current_exe().unwrap();
             exe.parent().unwrap().parent().unwrap().to_path_buf()
         }
-    };
-    let path = dir.join(name);
+    }
+}
+
+/// A binary of the workspace, from [`bin_dir`].
+pub fn bin(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
     assert!(
         path.is_file(),
-        "{} is not built: run `cargo build --workspace --bins` (make test does)",
+        "{} is not built: run `make build` (make test does)",
         path.display()
     );
     path
+}
+
+pub mod shared_run;
+pub use shared_run::{shared_run, SharedRun};
+
+/// The python of the venv in which `tools/install-deps.sh` installs the PyPI `mcap` reader.
+pub fn mcap_python() -> PathBuf {
+    let python = workspace().join("target/pyenv/bin/python3");
+    assert!(
+        python.is_file(),
+        "{} is missing: run tools/install-deps.sh (make test does)",
+        python.display()
+    );
+    python
 }
 
 /// A test's own iceoryx2 root and prefix.
@@ -369,36 +389,104 @@ impl ScenarioRun {
     }
 }
 
+pub mod stall;
+pub use stall::MachineWatch;
+
 /// How one try of a real-time test ended.
 pub enum Attempt<T> {
     /// It ran; its own assertions decide.
     Done(T),
-    /// The controller latched `Overrun`, which the test did not inject: the machine paused
-    /// (NOTES section 8) while the test ran. Carries what was seen.
+    /// The controller latched `Overrun`, which the test did not inject: it measured a machine
+    /// pause itself (NOTES section 8). Carries what was seen.
     MetOverrun(String),
+    /// The cell halted for `reason`, which the test did not inject, at `at`. A re-run is due
+    /// only if the [`MachineWatch`] measured a stall then and the reason is one of
+    /// [`stall::STALL_HALTS`]; otherwise the halt fails the test.
+    Halted {
+        reason: String,
+        at: std::time::Instant,
+        seen: String,
+    },
 }
 
-/// Runs a real-time test once more if it met an `Overrun` halt it did not inject, and says so
-/// on stderr. `attempt` gets the try's number (1, 2), to name its isolation. Budgets never
-/// change; a second `Overrun` fails the test.
-pub fn retry_once_after_overrun<T>(what: &str, mut attempt: impl FnMut(u32) -> Attempt<T>) -> T {
-    match attempt(1) {
-        Attempt::Done(v) => v,
-        Attempt::MetOverrun(seen) => {
-            // Straight to stderr, past the test harness's capture: a passing test says so too.
-            use std::io::Write;
-            let _ = writeln!(
-                std::io::stderr(),
-                "{what}: OVERRUN (a machine pause, not injected): {seen}; re-running once"
-            );
-            match attempt(2) {
-                Attempt::Done(v) => v,
-                Attempt::MetOverrun(again) => {
-                    panic!("{what}: a machine pause again on the re-run: {again}")
-                }
+/// The reason of a launcher's `FAULT HALT: REASON` line, if the line is one.
+pub fn fault_halt_reason(line: &str) -> Option<String> {
+    let rest = line.split("FAULT HALT: ").nth(1)?;
+    Some(rest.split_whitespace().next()?.to_string())
+}
+
+/// The first fault halt of a summary as an [`Attempt::Halted`], with its time taken from the
+/// summary's `t` (seconds since the run began, which was `started` or just after).
+pub fn first_fault_halt<T>(
+    summary: &serde_json::Value,
+    started: std::time::Instant,
+    log: &str,
+) -> Option<Attempt<T>> {
+    let halt = summary["fault_halts"].as_array()?.first()?;
+    Some(Attempt::Halted {
+        reason: halt["reason"].as_str()?.to_string(),
+        at: started + Duration::from_secs_f64(halt["t"].as_f64()?.max(0.0)),
+        seen: format!("{summary}\n{log}"),
+    })
+}
+
+/// The shipped config, for the stall threshold of a [`MachineWatch`].
+fn watch_config() -> shared_types::config::CellConfig {
+    cell_runtime::config::load(&shipped_config()).unwrap()
+}
+
+/// Runs a real-time test beside a [`MachineWatch`], and once more if it met a halt that a
+/// measured machine stall explains; says so on stderr, with what was measured. `attempt`
+/// gets the try's number (1, 2), to name its isolation. Budgets never change; a second such
+/// halt fails the test, as does a halt with no stall measured near it.
+pub fn retry_once_after_machine_stall<T>(
+    what: &str,
+    mut attempt: impl FnMut(u32) -> Attempt<T>,
+) -> T {
+    use std::io::Write;
+    let config = watch_config();
+    for k in 1..=2 {
+        let watch = MachineWatch::start(&config);
+        let why = match attempt(k) {
+            Attempt::Done(v) => {
+                let _ = writeln!(
+                    std::io::stderr(),
+                    "{what}: try {k} done; {}",
+                    watch.summary()
+                );
+                return v;
             }
-        }
+            Attempt::MetOverrun(seen) => format!("OVERRUN (a machine pause, not injected): {seen}"),
+            Attempt::Halted { reason, at, seen } => {
+                let stalls = watch.stalls_near(at);
+                let stall_halt = stall::STALL_HALTS.contains(&reason.as_str());
+                assert!(
+                    stall_halt && !stalls.is_empty(),
+                    "{what}: halt {reason} with {}; {}\n{seen}",
+                    if stall_halt {
+                        "no machine stall measured near it"
+                    } else {
+                        "a reason no machine stall brings about"
+                    },
+                    watch.summary()
+                );
+                let list: Vec<&str> = stalls.iter().map(|s| s.what.as_str()).collect();
+                format!(
+                    "halt {reason} beside a measured machine stall ({})",
+                    list.join(", ")
+                )
+            }
+        };
+        // Straight to stderr, past the test harness's capture: a passing test says so too.
+        let _ = writeln!(
+            std::io::stderr(),
+            "{what}: try {k}: {why}; {}",
+            watch.summary()
+        );
+        assert!(k == 1, "{what}: a machine stall again on the re-run: {why}");
+        let _ = writeln!(std::io::stderr(), "{what}: re-running once");
     }
+    unreachable!()
 }
 
 /// Two "hosts" on this machine, each its own iceoryx2 root and prefix, joined by their

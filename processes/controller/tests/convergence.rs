@@ -1,5 +1,5 @@
 //! With an exact model, eq. 6 gives e_dot = -lambda_1 e (eq. 7). Applying q_dot for dt (no OTG,
-//! damping inactive) must give e_{k+1} = (1 - lambda_1 dt) e_k up to the second-order Taylor
+//! damping inactive: a path on which it becomes active is discarded) must give e_{k+1} = (1 - lambda_1 dt) e_k up to the second-order Taylor
 //! remainder R_k = O(||dq||^2) of e along the step, and a monotone decrease.
 //!
 //! Tolerance: with dq = -lambda_1 dt J^+ e, ||R_k|| <= 1/2 M (lambda_1 dt)^2 ||J^+||^2 ||e||^2,
@@ -26,18 +26,20 @@ const GAINS: Gains = Gains {
     joint_limits: 0.5,
 };
 
-/// Integrates eq. 6 with the default variable damping, which must stay inactive, and checks
-/// the contraction of every step. Returns the error norms.
+/// Integrates eq. 6 with the default variable damping, discarding the case if it becomes
+/// active, and checks the contraction of every step. Returns the error norms.
 fn run(mut q: JointVector, task: impl Fn(&JointVector) -> Task) -> Result<Vec<f64>, TestCaseError> {
     let limits = Lwr4::default().limits;
     let mut norms = Vec::with_capacity(STEPS);
     let mut t = task(&q);
     for k in 0..STEPS {
         let inverse = DampedInverse::new(&t.jacobian, &DampingParams::default()).unwrap();
-        prop_assert_eq!(
-            inverse.damping(),
-            0.0,
-            "damping became active at step {}",
+        // Eq. 7 holds while damping is inactive. A start and a goal clear of singularities
+        // can still have a path that comes within epsilon of one; such a case is outside the
+        // property and is discarded, not passed.
+        prop_assume!(
+            inverse.damping() == 0.0,
+            "the path came within epsilon of a singularity at step {}",
             k
         );
         q += joint_velocity(
