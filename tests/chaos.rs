@@ -1,7 +1,7 @@
-//! Issue 14: the stratified fault campaign. On simulated time it covers every reachable cell
-//! of the matrix (target x kind x mode) once, and every fault shows what its cell must: a
-//! halt within its bound where the broken input is critical, no halt elsewhere, nothing
-//! unsafe either way. A campaign stopped with SIGINT writes what it has and stops the cell;
+//! The stratified fault campaign. On simulated time one fault of every kind (fast tier), and
+//! every reachable cell of the matrix (target x kind x mode) once (long tier): every fault
+//! shows what its cell must, a halt within its bound where the broken input is critical, no
+//! halt elsewhere, nothing unsafe either way. A campaign stopped with SIGINT writes what it has and stops the cell;
 //! bad input is refused before anything starts. The real-time campaign is
 //! `chaos_realtime.rs`, a binary of its own so that no simulated campaign loads the machine
 //! beside it.
@@ -128,6 +128,72 @@ fn every_cell_of_the_matrix_shows_its_expected_outcome_on_simulated_time() {
     assert!(status.success(), "{log}");
     assert_children_gone(&chaos);
     assert!(iso.shm_files().is_empty(), "{:?}", iso.shm_files());
+}
+
+/// The fault kinds the campaign knows, from its `--help` ("Possible values" of `--kinds`).
+fn kinds() -> Vec<String> {
+    let out = std::process::Command::new(bin("cell"))
+        .args(["chaos", "--help"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    let section = text.split("--kinds").nth(1).unwrap();
+    let section = section.split("--targets").next().unwrap();
+    section
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("- ")?.split(':').next())
+        .map(str::to_string)
+        .collect()
+}
+
+/// Every fault kind on the Kinect, which takes them all, on simulated time: two faults each,
+/// the first in the Halt the cell starts in, the next in the mode it reaches then (HA, where
+/// the skeleton is critical), each judged as in the full matrix (the long tier's).
+#[test]
+fn every_fault_kind_shows_its_expected_outcome_on_simulated_time() {
+    let kinds = kinds();
+    assert!(kinds.len() >= 6, "{kinds:?}");
+    for kind in &kinds {
+        let iso = Isolation::new(&format!("chaos_{kind}"));
+        let out = iso.dir.path().join("chaos");
+        let mut chaos = Proc::start(
+            &bin("cell"),
+            &chaos_args(
+                &iso,
+                &out,
+                &[
+                    "--faults",
+                    "2",
+                    "--seed",
+                    "3",
+                    "--targets",
+                    "kinect",
+                    "--kinds",
+                    kind,
+                ],
+            ),
+        );
+        let status = chaos.wait_exit(Duration::from_secs(300));
+        chaos.rest();
+        let log = chaos.seen.join("\n");
+        let r = report(&out, &log);
+        let records = r["records"].as_array().unwrap();
+        assert_eq!(records.len(), 2, "{kind}: {r}");
+        for x in records {
+            println!(
+                "{kind}: {} in {}: {} ({})",
+                x["target"], x["mode"], x["outcome"], x["halt_reason"]
+            );
+            assert_eq!(x["kind"], kind.as_str(), "{x}");
+            assert_eq!(x["recovered"], true, "{x}");
+            assert_eq!(x["collisions"], 0, "{x}");
+            assert_eq!(x["limit_violations"], 0, "{x}");
+        }
+        assert_eq!(r["passed"], 2, "{kind}: {r}\n{log}");
+        assert!(status.success(), "{kind}: {log}");
+        assert_children_gone(&chaos);
+        assert!(iso.shm_files().is_empty(), "{:?}", iso.shm_files());
+    }
 }
 
 #[test]
