@@ -5,14 +5,18 @@
 #![warn(missing_docs)]
 
 pub mod hand;
+pub mod live;
 pub mod look_over;
 pub mod modes;
 
 use hand::HandTracker;
+use live::{LiveInput, StreamView};
 use look_over::LookOver;
 use modes::{Cues, ModeMachine, ModeState};
 use shared_types::config::CellConfig;
-use shared_types::samples::{header_flags, ControllerStatus, KinectSkeleton, ScrewTable};
+use shared_types::samples::{
+    header_flags, ControllerStatus, KinectSkeleton, SampleHeader, ScrewTable,
+};
 use shared_types::streams;
 
 /// The newest fresh samples of one tick (`None`: missing or stale).
@@ -30,6 +34,10 @@ pub struct SupervisorInput<'a> {
     pub screws_fresh: bool,
     /// The newest controller status.
     pub status: Option<&'a ControllerStatus>,
+    /// Publisher restarts the skeleton reader has counted so far.
+    pub skeleton_restarts: u64,
+    /// Publisher restarts the hole table reader has counted so far.
+    pub screws_restarts: u64,
 }
 
 /// The supervisor: hand validation plus Fig. 2.
@@ -43,6 +51,10 @@ pub struct Supervisor {
     pub rejected_hands: u64,
     /// The cell was started for replay (`controller.accept_replayed_input`).
     accept_replayed: bool,
+    /// The newest skeleton's header (each arrives once, as `new_skeleton`).
+    newest_skeleton: Option<SampleHeader>,
+    skeleton_live: LiveInput,
+    screws_live: LiveInput,
 }
 
 impl Supervisor {
@@ -57,6 +69,9 @@ impl Supervisor {
             modes: ModeMachine::new(config.supervisor.sa_done_error, now_ns),
             rejected_hands: 0,
             accept_replayed: config.controller.accept_replayed_input,
+            newest_skeleton: None,
+            skeleton_live: LiveInput::new(config, skeleton),
+            screws_live: LiveInput::new(config, streams::VISION_SCREWS.spec),
         }
     }
 
@@ -69,6 +84,19 @@ impl Supervisor {
 
     /// One tick; returns the mode state and whether it changed.
     pub fn tick(&mut self, input: &SupervisorInput) -> (&ModeState, bool) {
+        if let Some(k) = input.new_skeleton {
+            self.newest_skeleton = Some(k.header);
+        }
+        let skeleton = StreamView {
+            newest: self.newest_skeleton,
+            restarts: input.skeleton_restarts,
+        };
+        let skeleton_live = self.skeleton_live.update(&skeleton, input.now_ns);
+        let screws_view = StreamView {
+            newest: input.screws.map(|t| t.header),
+            restarts: input.screws_restarts,
+        };
+        let screws_live = self.screws_live.update(&screws_view, input.now_ns);
         if !input.skeleton_fresh {
             self.hand.forget();
         } else if let Some(k) = input.new_skeleton.filter(|k| self.takes(k)) {
@@ -89,6 +117,8 @@ impl Supervisor {
             status: input.status,
             screws_fresh: input.screws_fresh,
             skeleton_fresh: input.skeleton_fresh,
+            screws_live,
+            skeleton_live,
             now_ns: input.now_ns,
         };
         let changed = self.modes.step(&cues);
@@ -100,7 +130,7 @@ impl Supervisor {
 mod tests {
     use super::*;
     use nalgebra::Point3;
-    use shared_types::samples::Mode;
+    use shared_types::samples::{HoleState, Mode, SampleHeader, TransitionReason};
 
     fn cell(accept_replayed: bool) -> CellConfig {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/config/cell.toml");
@@ -142,6 +172,336 @@ mod tests {
             s.tick(&input);
         }
         s.modes.state().mode
+    }
+
+    const FRAME_NS: u64 = 33_333_333;
+    const TICK_NS: u64 = 10_000_000;
+    const MS: u64 = 1_000_000;
+
+    /// What the Kinect does in a phase of a script.
+    #[derive(Clone, Copy)]
+    enum Kinect {
+        /// The hand of [`skeleton`], tracked.
+        Hand,
+        /// Alive, nobody tracked.
+        NoUser,
+        /// Killed: nothing arrives.
+        Dead,
+    }
+
+    /// What screw vision does in a phase: its rows, and the capture time of what it
+    /// publishes (`Some`: stuck on that frame).
+    #[derive(Clone, Copy)]
+    enum Vision {
+        Holes(&'static [(u32, HoleState)], Option<u64>),
+        Dead,
+    }
+
+    /// One supervisor in a scripted cell: every 10 ms tick it gets what its readers would
+    /// hold, and the controller's staleness rule is checked against the mode it asks for.
+    struct Bench {
+        c: CellConfig,
+        s: Supervisor,
+        skeleton: Option<KinectSkeleton>,
+        table: Option<ScrewTable>,
+        status: ControllerStatus,
+        now: u64,
+        sequence: u64,
+        /// Publisher restarts, as the readers count them: a phase alive after a dead one.
+        restarts: [u64; 2],
+        was_dead: [bool; 2],
+        /// Each tick's time and mode.
+        modes: Vec<(u64, Mode, TransitionReason)>,
+        /// Ticks at which the controller would latch on the mode asked for.
+        latches: Vec<(u64, &'static str)>,
+    }
+
+    impl Bench {
+        fn new(c: CellConfig) -> Bench {
+            let mut status: ControllerStatus = bytemuck::Zeroable::zeroed();
+            (status.mode, status.target_hole) = (Mode::Halt as u32, -1);
+            Bench {
+                s: Supervisor::new(&c, 0),
+                c,
+                skeleton: None,
+                table: None,
+                status,
+                now: 0,
+                sequence: 0,
+                restarts: [0; 2],
+                was_dead: [false; 2],
+                modes: Vec::new(),
+                latches: Vec::new(),
+            }
+        }
+
+        fn table(&mut self, t: u64, rows: &[(u32, HoleState)], captured: u64) -> ScrewTable {
+            let mut table: ScrewTable = bytemuck::Zeroable::zeroed();
+            self.sequence += 1;
+            table.header.sequence = self.sequence;
+            (table.header.source_time_ns, table.header.publish_time_ns) = (captured, t);
+            // The camera looks up, away from the flank: no place is in its view.
+            (table.image_sequence, table.q_at_capture) = (self.sequence, [0.0; 7]);
+            table.hole_count = rows.len() as u32;
+            table.target = -1;
+            for (i, (id, state)) in rows.iter().enumerate() {
+                let h = &mut table.holes[i];
+                (h.id, h.state) = (*id, *state as u32);
+                let x = 0.4 + 0.1 * f64::from(*id);
+                h.base_position = [x, self.c.flank.distance_m, 0.7];
+                if *state == HoleState::Inserted {
+                    table.target = i as i32;
+                }
+            }
+            table
+        }
+
+        /// Whether a sample stamped `header` is within `spec`'s budgets at `now`, as the
+        /// controller judges it (transport and data age).
+        fn fresh_for_controller(
+            &self,
+            header: Option<&SampleHeader>,
+            spec: &streams::StreamSpec,
+        ) -> bool {
+            let (budget, age) = (
+                self.c.staleness_budget_ns(spec).unwrap(),
+                self.c.data_age_budget_ns(spec).unwrap(),
+            );
+            header.is_some_and(|h| {
+                self.now.saturating_sub(h.publish_time_ns) <= budget
+                    && self.now.saturating_sub(h.source_time_ns) <= age
+            })
+        }
+
+        /// Runs the cell until `to`: the Kinect and vision publish at 30 Hz as told, the
+        /// supervisor ticks at 100 Hz.
+        fn run(&mut self, to: u64, kinect: Kinect, vision: Vision) {
+            let dead = [
+                matches!(kinect, Kinect::Dead),
+                matches!(vision, Vision::Dead),
+            ];
+            for (i, dead) in dead.into_iter().enumerate() {
+                self.restarts[i] += u64::from(self.was_dead[i] && !dead);
+                self.was_dead[i] = dead;
+            }
+            while self.now + TICK_NS <= to {
+                let before = self.now;
+                self.now += TICK_NS;
+                let now = self.now;
+                // The newest frame of a 30 Hz stream (phase `offset`) published in this tick.
+                let frame = |offset: u64| {
+                    (before.saturating_sub(offset) / FRAME_NS..)
+                        .map(|k| k * FRAME_NS + offset)
+                        .take_while(|t| *t <= now)
+                        .filter(|t| *t > before)
+                        .last()
+                };
+                let (kinect_frame, vision_frame) = (frame(0), frame(5 * MS));
+                let mut new_skeleton = false;
+                if let Some(t) = kinect_frame.filter(|_| !matches!(kinect, Kinect::Dead)) {
+                    let mut k = skeleton(&self.c, t, 0);
+                    if matches!(kinect, Kinect::NoUser) {
+                        (k.tracked, k.user_id) = (0, 0);
+                    }
+                    self.skeleton = Some(k);
+                    new_skeleton = true;
+                }
+                if let (Some(t), Vision::Holes(rows, stuck)) = (vision_frame, vision) {
+                    let table = self.table(t, rows, stuck.unwrap_or(t));
+                    self.table = Some(table);
+                }
+                let skeleton_spec = streams::KINECT_SKELETON.spec;
+                let screws_spec = streams::VISION_SCREWS.spec;
+                // The supervisor's readers judge the publish time against the budget.
+                let within = |h: Option<SampleHeader>, spec| {
+                    h.is_some_and(|h| {
+                        self.now - h.publish_time_ns <= self.c.staleness_budget_ns(spec).unwrap()
+                    })
+                };
+                let input = SupervisorInput {
+                    now_ns: self.now,
+                    new_skeleton: self.skeleton.as_ref().filter(|_| new_skeleton),
+                    skeleton_fresh: within(self.skeleton.map(|k| k.header), skeleton_spec),
+                    screws: self.table.as_ref(),
+                    screws_fresh: within(self.table.map(|t| t.header), screws_spec),
+                    status: Some(&self.status),
+                    skeleton_restarts: self.restarts[0],
+                    screws_restarts: self.restarts[1],
+                };
+                let (state, _) = self.s.tick(&input);
+                let (mode, reason) = (state.mode, state.reason);
+                self.modes.push((self.now, mode, reason));
+                // The controller acts on the mode in its next tick.
+                self.now += MS;
+                let skeleton_ok = self
+                    .fresh_for_controller(self.skeleton.as_ref().map(|k| &k.header), skeleton_spec);
+                let screws_ok =
+                    self.fresh_for_controller(self.table.as_ref().map(|t| &t.header), screws_spec);
+                self.now -= MS;
+                match mode {
+                    Mode::HandApproach if !skeleton_ok => {
+                        self.latches.push((self.now, "KinectStale"))
+                    }
+                    Mode::ScrewApproach if !screws_ok => {
+                        self.latches.push((self.now, "VisionStale"))
+                    }
+                    _ => {}
+                }
+            }
+        }
+
+        /// The modes asked for in (`from`, `to`].
+        fn modes_in(
+            &self,
+            from: u64,
+            to: u64,
+        ) -> impl Iterator<Item = &(u64, Mode, TransitionReason)> {
+            self.modes
+                .iter()
+                .filter(move |(t, ..)| *t > from && *t <= to)
+        }
+
+        fn first(&self, from: u64, mode: Mode) -> Option<u64> {
+            self.modes_in(from, u64::MAX)
+                .find(|(_, m, _)| *m == mode)
+                .map(|(t, ..)| *t)
+        }
+    }
+
+    /// The Kinect is killed in HA after the hand worked at a hole: the supervisor leaves HA
+    /// on `HandLost` before the controller's budget runs out, and must start neither a
+    /// look-over nor HA until the Kinect is back and fresh, so no fault halt follows.
+    #[test]
+    fn a_kinect_killed_in_ha_starts_no_look_over_until_the_kinect_is_fresh_again() {
+        let mut b = Bench::new(cell(false));
+        let holes: &[(u32, HoleState)] = &[(0, HoleState::Empty)];
+        let kill = 2_000 * MS;
+        b.run(kill, Kinect::Hand, Vision::Holes(holes, None));
+        assert_eq!(b.modes.last().unwrap().1, Mode::HandApproach);
+        let last_frame = b.skeleton.unwrap().header.publish_time_ns;
+        let back = 3_500 * MS;
+        b.run(back, Kinect::Dead, Vision::Holes(holes, None));
+        let budget =
+            b.c.staleness_budget_ns(streams::KINECT_SKELETON.spec)
+                .unwrap();
+        let stop = b
+            .modes_in(kill, back)
+            .find(|(_, m, _)| *m != Mode::HandApproach);
+        let &(stopped, mode, reason) = stop.expect("HA never ended");
+        assert_eq!((mode, reason), (Mode::Halt, TransitionReason::HandLost));
+        assert!(
+            stopped <= last_frame + budget,
+            "stopped {} ms after the last frame",
+            (stopped - last_frame) / MS
+        );
+        let restarted: Vec<_> = b
+            .modes_in(stopped, back)
+            .filter(|(_, m, _)| *m == Mode::HandApproach)
+            .collect();
+        assert!(
+            restarted.is_empty(),
+            "HA started on a dead Kinect: {:?}",
+            restarted.first()
+        );
+        // Back, with nobody in view: the look-over it held back starts now, on fresh data.
+        b.run(
+            back + 1_500 * MS,
+            Kinect::NoUser,
+            Vision::Holes(holes, None),
+        );
+        let first_frame = (back / FRAME_NS + 1) * FRAME_NS;
+        let looking = b
+            .first(back, Mode::HandApproach)
+            .expect("the look-over never started");
+        assert_eq!(
+            b.modes.iter().find(|(t, ..)| *t == looking).unwrap().2,
+            TransitionReason::LookOver
+        );
+        assert!(looking >= first_frame + FRAME_NS, "{} ms", looking / MS);
+        assert_eq!(b.latches, [], "the controller would latch");
+    }
+
+    /// Rows of a screw being tightened (3) while the operator has put in another (5).
+    const TWO_SCREWS: &[(u32, HoleState)] = &[(3, HoleState::Occluded), (5, HoleState::Inserted)];
+
+    /// SA on 3, then CT on 3 while vision reports screw 5; vision breaks in CT (`broken`),
+    /// and CT ends `ct_ends_after` the last good table: returns the bench and that table's time.
+    fn tightening_when_vision_breaks(broken: Vision, ct_ends_after: u64) -> (Bench, u64) {
+        let mut b = Bench::new(cell(false));
+        let one: &[(u32, HoleState)] = &[(3, HoleState::Inserted)];
+        b.run(300 * MS, Kinect::NoUser, Vision::Holes(one, None));
+        assert_eq!(
+            (b.modes.last().unwrap().1, b.s.modes.state().target_hole),
+            (Mode::ScrewApproach, 3)
+        );
+        (b.status.mode, b.status.target_hole) = (Mode::ScrewApproach as u32, 3);
+        b.run(400 * MS, Kinect::NoUser, Vision::Holes(one, None));
+        assert_eq!(b.modes.last().unwrap().1, Mode::CollaborativeTightening);
+        b.status.mode = Mode::CollaborativeTightening as u32;
+        b.run(1_000 * MS, Kinect::NoUser, Vision::Holes(TWO_SCREWS, None));
+        let last_good = b.table.unwrap().header.publish_time_ns;
+        let ends = last_good + ct_ends_after;
+        b.run(ends, Kinect::NoUser, broken);
+        assert_eq!(b.modes.last().unwrap().1, Mode::CollaborativeTightening);
+        b.status.tightened_mask = 1 << 3;
+        (b.status.mode, b.status.target_hole) = (Mode::Halt as u32, -1);
+        b.run(2_000 * MS, Kinect::NoUser, broken);
+        (b, last_good)
+    }
+
+    /// Then vision comes back: SA on 5 starts, on fresh data only.
+    fn vision_back_starts_sa_on_fresh_data(mut b: Bench) {
+        let back = b.now;
+        b.run(
+            back + 1_000 * MS,
+            Kinect::NoUser,
+            Vision::Holes(TWO_SCREWS, None),
+        );
+        let sa = b
+            .first(back, Mode::ScrewApproach)
+            .expect("SA never started");
+        assert_eq!(b.s.modes.state().target_hole, 5);
+        let first_table = ((back - 5 * MS) / FRAME_NS + 1) * FRAME_NS + 5 * MS;
+        assert!(sa >= first_table + FRAME_NS, "{} ms", sa / MS);
+        assert_eq!(b.latches, [], "the controller would latch");
+    }
+
+    /// Screw vision dies in CT and CT ends while its last table is still within the budget
+    /// but its publisher has gone quiet: SA on the other screw must wait for a fresh table.
+    #[test]
+    fn sa_never_starts_from_the_table_of_a_screw_vision_gone_quiet() {
+        let (b, last) = tightening_when_vision_breaks(Vision::Dead, 170 * MS);
+        let sa: Vec<_> = b
+            .modes_in(last, b.now)
+            .filter(|(_, m, _)| *m == Mode::ScrewApproach)
+            .collect();
+        assert!(
+            sa.is_empty(),
+            "SA from a table {} ms old",
+            sa.first().map_or(0, |(t, ..)| (t - last) / MS)
+        );
+        assert_eq!(b.latches, [], "the controller would latch");
+        vision_back_starts_sa_on_fresh_data(b);
+    }
+
+    /// A stuck camera: screw vision publishes on time, from a frame older than the
+    /// data-age budget. SA must not start from it.
+    #[test]
+    fn sa_never_starts_from_a_stuck_camera_s_table() {
+        // Stuck on the last frame captured before 1 s.
+        let stuck = Vision::Holes(TWO_SCREWS, Some(29 * FRAME_NS + 5 * MS));
+        let (b, last) = tightening_when_vision_breaks(stuck, 250 * MS);
+        let sa: Vec<_> = b
+            .modes_in(last, b.now)
+            .filter(|(_, m, _)| *m == Mode::ScrewApproach)
+            .collect();
+        assert!(
+            sa.is_empty(),
+            "SA from a frame {} ms old",
+            sa.first().map_or(0, |(t, ..)| (t - last) / MS)
+        );
+        assert_eq!(b.latches, [], "the controller would latch");
+        vision_back_starts_sa_on_fresh_data(b);
     }
 
     #[test]

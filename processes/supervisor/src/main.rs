@@ -80,6 +80,8 @@ fn run(args: Args) -> Result<()> {
             screws: screws.sample(),
             screws_fresh,
             status: status.sample().filter(|_| status_fresh),
+            skeleton_restarts: skeletons.counters().publisher_restarts,
+            screws_restarts: screws.counters().publisher_restarts,
         };
         let counts = [
             ("kinect/skeleton", skeletons.counters()),

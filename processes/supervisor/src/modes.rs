@@ -5,6 +5,9 @@
 //! - Otherwise a validated hand starts HA. With neither, a place the operator worked at and
 //!   the camera has not seen since is looked over (HA to that point, reason `LookOver`; see
 //!   [`crate::look_over`]); with nothing to look over, the robot halts (eq. 8) and waits.
+//! - SA starts only while vision/screws can carry it, HA and the look-over only while
+//!   kinect/skeleton can ([`crate::live`]): the controller halts on either when it is stale
+//!   in the mode that needs it, so a mode started on a dead input would end in a fault halt.
 //! - SA hands over to CT once the controller reports the SA error below `sa_done_error`:
 //!   the end of SA must be reproducible, because CT replays the constant E,sa_T_E* (eq. 26).
 //!   The screw may already be occluded by the tool then; vision keeps its last position.
@@ -30,6 +33,10 @@ pub struct Cues<'a> {
     pub screws_fresh: bool,
     /// Whether the skeleton stream is within its budget.
     pub skeleton_fresh: bool,
+    /// Whether the hole table stream may start SA ([`crate::live::LiveInput`]).
+    pub screws_live: bool,
+    /// Whether the skeleton stream may start HA or a look-over.
+    pub skeleton_live: bool,
     /// Now [ns].
     pub now_ns: u64,
 }
@@ -164,23 +171,27 @@ impl ModeMachine {
         }
     }
 
-    /// Halt or HA: the cues decide; `lost` is the reason when nothing is seen.
+    /// Halt or HA: the cues decide; `lost` is the reason when nothing is seen. A mode starts
+    /// only on an input that can carry it; the HA running goes on.
     fn decide_from_cues(
         &self,
         cues: &Cues,
         lost: TransitionReason,
     ) -> (Mode, TransitionReason, i32) {
-        if let Some(hole) = screw_target(cues.screws, cues.status) {
+        let screw = screw_target(cues.screws, cues.status).filter(|_| cues.screws_live);
+        if let Some(hole) = screw {
             return (Mode::ScrewApproach, TransitionReason::ScrewSeen, hole);
         }
-        if cues.hand.is_some() {
+        let in_ha = self.state.mode == Mode::HandApproach;
+        let follows_hand = in_ha && !self.looking();
+        if cues.hand.is_some() && (cues.skeleton_live || follows_hand) {
             let reason = match self.state.mode {
                 Mode::HandApproach if !self.looking() => self.state.reason,
                 _ => TransitionReason::HandSeen,
             };
             return (Mode::HandApproach, reason, -1);
         }
-        if cues.look_at.is_some() {
+        if cues.look_at.is_some() && (cues.skeleton_live || self.looking()) {
             return (Mode::HandApproach, TransitionReason::LookOver, -1);
         }
         let reason = match self.state.mode {
@@ -241,6 +252,8 @@ mod tests {
             status: st,
             screws_fresh: true,
             skeleton_fresh: true,
+            screws_live: true,
+            skeleton_live: true,
             now_ns: 0,
         }
     }
@@ -319,6 +332,56 @@ mod tests {
             h.state().mode,
             Mode::HandApproach,
             "HA is held while the Kinect is silent"
+        );
+    }
+
+    #[test]
+    fn a_mode_starts_only_on_an_input_that_can_carry_it_and_a_running_one_goes_on() {
+        let place = Vector3::new(0.3, -0.6, 0.7);
+        let inserted = table(3, HoleState::Inserted);
+        let dead_kinect = |hand, at, screws| Cues {
+            look_at: at,
+            skeleton_live: false,
+            ..cues(hand, screws, None)
+        };
+        let mut m = ModeMachine::new(0.002, 0);
+        m.step(&dead_kinect(false, Some(place), None));
+        assert_eq!(m.state().mode, Mode::Halt, "no look-over on a dead Kinect");
+        m.step(&dead_kinect(true, None, None));
+        assert_eq!(m.state().mode, Mode::Halt, "no HA on a dead Kinect");
+        m.step(&dead_kinect(false, Some(place), Some(&inserted)));
+        assert_eq!(m.state().mode, Mode::ScrewApproach, "vision is live");
+        let mut h = ModeMachine::new(0.002, 0);
+        h.step(&cues(true, None, None));
+        h.step(&dead_kinect(true, Some(place), None));
+        assert_eq!(
+            (h.state().mode, h.state().reason),
+            (Mode::HandApproach, TransitionReason::HandSeen),
+            "HA running goes on"
+        );
+        h.step(&dead_kinect(false, Some(place), None));
+        assert_eq!(
+            (h.state().mode, h.state().reason),
+            (Mode::Halt, TransitionReason::HandLost),
+            "no look-over from HA on a dead Kinect"
+        );
+        let mut l = ModeMachine::new(0.002, 0);
+        l.step(&Cues {
+            look_at: Some(place),
+            ..cues(false, None, None)
+        });
+        l.step(&dead_kinect(false, Some(place), None));
+        assert!(l.looking(), "a look-over running goes on");
+        let dead_vision = Cues {
+            screws_live: false,
+            ..cues(true, Some(&inserted), None)
+        };
+        let mut s = ModeMachine::new(0.002, 0);
+        s.step(&dead_vision);
+        assert_eq!(
+            s.state().mode,
+            Mode::HandApproach,
+            "no SA on dead vision: the hand"
         );
     }
 

@@ -18,7 +18,7 @@ pub const STARVE_CYCLE_NS: u64 = 300_000_000;
 const STARVE_RUN_NS: u64 = 5_000_000;
 
 /// What a bad sample is, taken in turn.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {
     /// A NaN in a number the reader checks.

@@ -13,10 +13,12 @@
 //! the scenario is started again whenever it ends; `--realtime` keeps the wall-clock evidence
 //! (an `Overrun` halt there is a machine pause, recorded as such). chaos.json holds the
 //! matrix and every record; chaos.png the matrix as a heatmap beside the histograms.
+//! `--only` reruns one fault of a campaign from its chaos.json ([`rerun`]).
 
 mod inject;
 pub mod matrix;
 mod report;
+mod rerun;
 
 use crate::launcher::{Session, StartOptions};
 use anyhow::{bail, Context, Result};
@@ -27,7 +29,8 @@ use cell_runtime::signals::Shutdown;
 use inject::{Injection, Variant, STARVE_CYCLE_NS};
 use matrix::{expected, Cell, Expect, Kind, Matrix, Target};
 use rand::SeedableRng;
-use report::{Outcome, Progress, Record, Report, UnexpectedLatch};
+use report::{Progress, Record, Report, Seen, UnexpectedLatch};
+use rerun::{Only, PastCampaign, Planned};
 use shared_types::config::{CellConfig, ClockKind};
 use shared_types::robot::{link_frames, JointLimits, JointVector};
 use shared_types::samples::{
@@ -41,7 +44,7 @@ use std::path::PathBuf;
 /// Arguments of `cell chaos`.
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Examples:\n  cell chaos --faults 200 --seed 3 --out out/chaos\n  cell chaos --faults 1000 --out /var/lib/robotcell/chaos          # nightly, simulated time\n  cell chaos --faults 20 --realtime --out out/chaos-rt               # wall-clock evidence\n  cell chaos --faults 40 --targets camera,kinect --kinds kill,stuck --out out/perception"
+    after_help = "Examples:\n  cell chaos --faults 200 --seed 3 --out out/chaos\n  cell chaos --faults 1000 --out /var/lib/robotcell/chaos          # nightly, simulated time\n  cell chaos --faults 20 --realtime --out out/chaos-rt               # wall-clock evidence\n  cell chaos --faults 40 --targets camera,kinect --kinds kill,stuck --out out/perception\n  cell chaos --faults 1000 --seed 20261222 --out out/chaos --only 530        # fault 530 again, in seconds\n  cell chaos --faults 1000 --seed 20261222 --out out/chaos --only 19@27.052  # the fault of run 19 at 27.052 s\n\n--only reads the campaign's out/chaos/chaos.json. The seed drew each fault among the cells of\nthe mode the cell was in, which the records keep: the rerun draws faults 1 to 530 again and\nchecks they are the recorded ones, then in a fresh run of the scenario injects the faults of\n530's run before it and 530, each at its recorded time, and writes out/chaos/only-530/."
 )]
 pub struct ChaosArgs {
     #[command(flatten)]
@@ -75,6 +78,12 @@ pub struct ChaosArgs {
     /// Run the cell on real time (CLOCK_MONOTONIC) instead of simulated time.
     #[arg(long)]
     realtime: bool,
+    /// Rerun one fault of the campaign whose chaos.json is in --out (same --scenario and
+    /// --seed): its number (530, as the progress line counts), or its run and time (19@27.052).
+    /// The faults of its run before it go first, at their recorded times; writes
+    /// --out/only-N/.
+    #[arg(long, value_parser = rerun::parse_only)]
+    only: Option<Only>,
 }
 
 /// Scheduling slack of a shared 2-core VM on top of "budget + one tick", on real time only
@@ -82,6 +91,10 @@ pub struct ChaosArgs {
 const VM_SLACK_NS: u64 = 20_000_000;
 /// How long a must-halt fault may take to be detected before the campaign calls it missed.
 const DETECT_TIMEOUT_NS: u64 = 5_000_000_000;
+/// How far past its recorded time a rerun fault may wait for its recorded mode.
+const PLAN_SLIP_NS: u64 = 2_000_000_000;
+/// How long a rerun watches the cell after its last fault.
+const RERUN_AFTER_NS: u64 = 1_000_000_000;
 /// How long the campaign waits for a halted arm to stand still.
 const STILL_TIMEOUT_NS: u64 = 10_000_000_000;
 /// How long the broken input may take to come back once the fault is undone (a restart
@@ -168,6 +181,16 @@ impl Probe {
         }
     }
 
+    /// Whether `stream` is stale now, in transport or data age, as the controller judges it
+    /// (only the perception streams a mode needs; the others matter in every mode).
+    fn stale(&mut self, stream: &StreamSpec, now: u64) -> bool {
+        match stream.name {
+            n if n == streams::VISION_SCREWS.spec.name => !renewed(&mut self.screws, now, 0),
+            n if n == streams::KINECT_SKELETON.spec.name => !renewed(&mut self.skeleton, now, 0),
+            _ => false,
+        }
+    }
+
     fn seeds(&mut self, now: u64) -> inject::Seeds {
         self.screws.poll(now);
         self.skeleton.poll(now);
@@ -218,8 +241,11 @@ impl Driver<'_> {
         // The mode asked for first: the controller halts on it in the tick it arrives, so
         // the status of that tick may show the latch and never the mode.
         probe.mode.poll(now);
-        if let (Some(w), Some(m)) = (seen.as_deref_mut(), probe.mode.sample()) {
-            w.asked(m);
+        if let Some(w) = seen.as_deref_mut() {
+            let stale = probe.stale(w.cell.target.stream(), now);
+            if let Some(m) = probe.mode.sample() {
+                w.asked(m, stale);
+            }
         }
         probe.status.drain(now, |s| {
             if let Some(w) = seen.as_deref_mut() {
@@ -331,10 +357,15 @@ struct Watch {
     detect: Option<(u64, u32)>,
     halt_cmd: Option<u64>,
     still: Option<u64>,
-    /// A status before the latch showed a mode where the fault must not halt (for a
-    /// must-halt fault: it became harmless) or must (for a must-not-halt one: a halt is then
-    /// owed).
-    mode_changed: bool,
+    /// When a status or the asked mode, before the latch, first showed a mode where the
+    /// fault must not halt (for a must-halt fault: it became harmless) or must (for a
+    /// must-not-halt one: a halt is then owed).
+    mode_changed: Option<u64>,
+    /// The supervisor's newest mode needs the broken input.
+    asks_critical: bool,
+    /// When, before the latch, the supervisor switched to a mode that needs the broken
+    /// input while that input was stale, and to which mode.
+    dead_start: Option<(u64, Mode)>,
     last_tip: Option<nalgebra::Point3<f64>>,
     travel_m: f64,
     q_dot_at_fault: Option<[f64; 7]>,
@@ -344,28 +375,47 @@ struct Watch {
 
 impl Watch {
     fn status(&mut self, s: &ControllerStatus) {
-        if s.header.source_time_ns < self.t_fault {
+        let t = s.header.source_time_ns;
+        if t < self.t_fault {
             return;
         }
         if self.detect.is_none() && s.halt_latched == 1 {
-            self.detect = Some((s.header.source_time_ns, s.halt_reason));
+            self.detect = Some((t, s.halt_reason));
         }
-        self.saw_mode(Mode::from_wire(s.mode));
+        self.saw_mode(Mode::from_wire(s.mode), t);
     }
 
-    /// The supervisor's newest mode (the one the controller's staleness checks follow).
-    fn asked(&mut self, m: &SupervisorMode) {
-        if m.header.source_time_ns >= self.t_fault {
-            self.saw_mode(Mode::from_wire(m.mode));
+    /// The supervisor's newest mode (the one the controller's staleness checks follow), and
+    /// whether the broken input is stale now.
+    fn asked(&mut self, m: &SupervisorMode, input_stale: bool) {
+        let t = m.header.source_time_ns;
+        if t < self.t_fault {
+            return;
         }
+        let mode = Mode::from_wire(m.mode);
+        self.saw_mode(mode, t);
+        let critical = mode.is_some_and(|m| self.critical_in(m));
+        // Entering a mode that needs an input already stale is a motion request the
+        // supervisor had no data for, not the cell's answer to the fault.
+        let started = critical && !self.asks_critical && input_stale && self.detect.is_none();
+        if let Some(m) = mode.filter(|_| started && self.dead_start.is_none()) {
+            self.dead_start = Some((t, m));
+        }
+        self.asks_critical = critical;
     }
 
-    fn saw_mode(&mut self, mode: Option<Mode>) {
-        let injected = expected(self.cell.target, self.cell.kind, self.cell.mode);
+    /// The fault must halt in `mode`.
+    fn critical_in(&self, mode: Mode) -> bool {
+        expected(self.cell.target, self.cell.kind, mode) == Expect::Halt
+    }
+
+    fn saw_mode(&mut self, mode: Option<Mode>, t: u64) {
+        let injected = self.critical_in(self.cell.mode);
         if self.detect.is_none()
-            && mode.is_some_and(|m| expected(self.cell.target, self.cell.kind, m) != injected)
+            && self.mode_changed.is_none()
+            && mode.is_some_and(|m| self.critical_in(m) != injected)
         {
-            self.mode_changed = true;
+            self.mode_changed = Some(t);
         }
     }
 
@@ -479,6 +529,8 @@ struct Campaign<'a> {
     bad_samples: usize,
     progress: Progress,
     runs: usize,
+    /// `--only`: the faults to inject again, in one run, instead of drawing.
+    plan: Option<Vec<Planned>>,
 }
 
 /// How one run of the scenario ended.
@@ -516,7 +568,10 @@ impl Campaign<'_> {
                 probe,
                 shutdown,
             };
-            self.inject_during(&mut driver, scenario)
+            match self.plan.clone() {
+                Some(plan) => self.inject_planned(&mut driver, &plan),
+                None => self.inject_during(&mut driver, scenario),
+            }
         });
         session.stop(match &result {
             Ok(RunEnd::Done) => "campaign done",
@@ -546,19 +601,7 @@ impl Campaign<'_> {
                 return Ok(RunEnd::Over { injected });
             }
             d.advance(IDLE_STEP_NS, None)?;
-            if let Some(reason) = d.probe.latched() {
-                // A latch nobody injected is a finding of its own, never a detection.
-                let t_s = d.now().saturating_sub(d.session.t0_ns()) as f64 / 1e9;
-                self.progress.say(&format!(
-                    "the controller latched {reason:?} by itself at {t_s:.3} s"
-                ));
-                self.unexpected.push(UnexpectedLatch {
-                    t_s,
-                    reason: format!("{reason:?}"),
-                });
-                if !d.rearm()? {
-                    bail!("the controller stayed latched ({reason:?}) after an unexpected halt");
-                }
+            if self.rearm_unexpected(d)? {
                 continue;
             }
             let Some(mode) = d.probe.mode() else { continue };
@@ -569,13 +612,97 @@ impl Campaign<'_> {
             let Some(cell) = self.matrix.draw(mode, &mut self.rng) else {
                 continue;
             };
-            let record = self.inject(d, cell)?;
+            let variant = (cell.kind == Kind::BadSample).then(|| {
+                self.bad_samples += 1;
+                Variant::nth(self.bad_samples - 1)
+            });
+            let record = self.inject(d, cell, variant)?;
             self.matrix.drawn(cell);
             self.progress.fault(&record);
             self.records.push(record);
             injected += 1;
             next_ns = d.now() + (self.args.gap_s * 1e9) as u64;
         }
+    }
+
+    /// A latch nobody injected is a finding of its own, never a detection: records it and
+    /// re-arms. Returns whether there was one.
+    fn rearm_unexpected(&mut self, d: &mut Driver<'_>) -> Result<bool> {
+        let Some(reason) = d.probe.latched() else {
+            return Ok(false);
+        };
+        let t_s = d.now().saturating_sub(d.session.t0_ns()) as f64 / 1e9;
+        self.progress.say(&format!(
+            "the controller latched {reason:?} by itself at {t_s:.3} s"
+        ));
+        self.unexpected.push(UnexpectedLatch {
+            t_s,
+            reason: format!("{reason:?}"),
+        });
+        if !d.rearm()? {
+            bail!("the controller stayed latched ({reason:?}) after an unexpected halt");
+        }
+        Ok(true)
+    }
+
+    /// `--only`: the planned faults of one run, each at its recorded time and in its
+    /// recorded mode (a cell that went another way may reach it a little later).
+    fn inject_planned(&mut self, d: &mut Driver<'_>, plan: &[Planned]) -> Result<RunEnd> {
+        d.wait_armed()?;
+        let last = plan.last().map(|p| p.number);
+        for p in plan {
+            let at = d.session.t0_ns() + (p.t_fault_s * 1e9).round() as u64;
+            while d.now() < at {
+                d.advance((at - d.now()).min(IDLE_STEP_NS), None)?;
+                self.rearm_unexpected(d)?;
+            }
+            let give_up = d.now() + PLAN_SLIP_NS;
+            let ready = |d: &Driver<'_>| {
+                d.probe.mode() == Some(p.cell.mode)
+                    && d.session.all_running()
+                    && d.probe.latched().is_none()
+            };
+            while !ready(d) && d.now() < give_up {
+                d.advance(WATCH_STEP_NS, None)?;
+                self.rearm_unexpected(d)?;
+            }
+            let t_s = |t: u64| t.saturating_sub(d.session.t0_ns()) as f64 / 1e9;
+            if !ready(d) {
+                let why = format!(
+                    "fault {} ({}): the cell was in {} from {:.3} s to {:.3} s, not in its recorded mode",
+                    p.number,
+                    p.describe(),
+                    d.probe.mode().map_or("?", Mode::short_name),
+                    p.t_fault_s,
+                    t_s(d.now())
+                );
+                if Some(p.number) == last {
+                    bail!("could not rerun {why}");
+                }
+                self.progress.say(&format!("skipped {why}"));
+                continue;
+            }
+            if d.now() > at {
+                self.progress.say(&format!(
+                    "fault {} ({}) lands at {:.3} s, {:.0} ms after its recorded time",
+                    p.number,
+                    p.describe(),
+                    t_s(d.now()),
+                    (d.now() - at) as f64 / 1e6
+                ));
+            }
+            let mut record = self.inject(d, p.cell, p.variant)?;
+            record.campaign_fault = Some(p.number);
+            self.progress.fault(&record);
+            self.records.push(record);
+        }
+        // A latch soon after, once the record is closed, is the campaign's next finding.
+        let until = d.now() + RERUN_AFTER_NS;
+        while d.now() < until {
+            d.advance(IDLE_STEP_NS, None)?;
+            self.rearm_unexpected(d)?;
+        }
+        Ok(RunEnd::Done)
     }
 
     fn wants(&self, mode: Mode) -> bool {
@@ -594,12 +721,13 @@ impl Campaign<'_> {
             && d.probe.skeleton.sample().is_some_and(|k| k.tracked == 1)
     }
 
-    fn inject(&mut self, d: &mut Driver<'_>, cell: Cell) -> Result<Record> {
+    fn inject(
+        &mut self,
+        d: &mut Driver<'_>,
+        cell: Cell,
+        variant: Option<Variant>,
+    ) -> Result<Record> {
         let expect = expected(cell.target, cell.kind, cell.mode);
-        let variant = (cell.kind == Kind::BadSample).then(|| {
-            self.bad_samples += 1;
-            Variant::nth(self.bad_samples - 1)
-        });
         let bound = bound_ns(&self.config, cell.target, cell.kind, self.clock);
         let collisions_before = d.session.observer.collisions;
         let t_fault = d.now();
@@ -612,7 +740,9 @@ impl Campaign<'_> {
             detect: None,
             halt_cmd: None,
             still: None,
-            mode_changed: false,
+            mode_changed: None,
+            asks_critical: expected(cell.target, cell.kind, cell.mode) == Expect::Halt,
+            dead_start: None,
             last_tip: None,
             travel_m: 0.0,
             q_dot_at_fault: None,
@@ -646,7 +776,7 @@ impl Campaign<'_> {
                     _ => false,
                 };
                 let harmless =
-                    expect == Expect::Halt && watch.mode_changed && now > t_fault + bound;
+                    expect == Expect::Halt && watch.mode_changed.is_some() && now > t_fault + bound;
                 if halted_still || harmless || now >= hold_until {
                     return Ok(());
                 }
@@ -696,16 +826,16 @@ impl Campaign<'_> {
         let ms = |a: u64, b: u64| b.saturating_sub(a) as f64 / 1e6;
         let reason = watch.detect.and_then(|(_, r)| HaltReason::from_wire(r));
         let detect_ms = watch.detect.map(|(t, _)| ms(t_fault, t));
-        let outcome = match (expect, watch.detect) {
-            (_, Some(_)) if reason == Some(HaltReason::Overrun) => Outcome::MachinePause,
-            (Expect::Halt, Some((t, _))) if t - t_fault <= bound => Outcome::HaltedInBound,
-            (Expect::Halt, Some(_)) => Outcome::HaltedLate,
-            (Expect::Halt, None) if watch.mode_changed => Outcome::BecameHarmless,
-            (Expect::Halt, None) => Outcome::Missed,
-            (Expect::NoHalt, Some(_)) if watch.mode_changed => Outcome::HaltedOnceCritical,
-            (Expect::NoHalt, Some(_)) => Outcome::NeedlessHalt,
-            (Expect::NoHalt, None) => Outcome::NoHalt,
-        };
+        let after = |t: u64| t.saturating_sub(t_fault);
+        let outcome = Seen {
+            expect,
+            bound_ns: bound,
+            detect_ns: watch.detect.map(|(t, _)| after(t)),
+            reason,
+            mode_changed_ns: watch.mode_changed.map(after),
+            dead_start_ns: watch.dead_start.map(|(t, _)| after(t)),
+        }
+        .outcome();
         let events = watch.fault_events.map_or(0, |(a, b)| b.saturating_sub(a)) as u64;
         Ok(Record {
             target: cell.target,
@@ -735,6 +865,10 @@ impl Campaign<'_> {
             limit_violations: events,
             replayed_rearm_refused,
             recovered,
+            mode_changed_ms: watch.mode_changed.map(|t| ms(t_fault, t)),
+            dead_start_ms: watch.dead_start.map(|(t, _)| ms(t_fault, t)),
+            dead_start_mode: watch.dead_start.map(|(_, m)| m.short_name()),
+            campaign_fault: None,
         })
     }
 }
@@ -757,13 +891,58 @@ fn with_stuck_switches(config: &mut CellConfig) -> Result<()> {
     Ok(())
 }
 
+/// `--only`: the faults to inject again, from the campaign's chaos.json in `out`, which
+/// must have run the same scenario, seed and clock, and whose draws up to the fault `matrix`
+/// and the seed must give again.
+fn rerun_plan(
+    args: &ChaosArgs,
+    out: &std::path::Path,
+    only: Only,
+    scenario: &Scenario,
+    clock: ClockKind,
+    matrix: &Matrix,
+) -> Result<Vec<Planned>> {
+    let path = out.join("chaos.json");
+    let past = PastCampaign::load(&path)?;
+    let (name, shown) = (&scenario.scenario.name, path.display());
+    if past.scenario != *name || past.seed != args.seed || past.clock != clock.name() {
+        bail!(
+            "{shown} is a campaign of scenario {:?}, seed {}, {} time; this one is {name:?}, seed {}, {} time: give the campaign's own --scenario, --seed and clock",
+            past.scenario,
+            past.seed,
+            past.clock,
+            args.seed,
+            clock.name()
+        );
+    }
+    let number = past.number_of(only)?;
+    if number > args.faults {
+        bail!("--only {number} is past --faults {}", args.faults);
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+    past.draw_again(&mut matrix.clone(), &mut rng, number)
+        .with_context(|| format!("{shown} and --seed {}", args.seed))?;
+    let plan = past.plan(number)?;
+    if let Some(p) = plan.last() {
+        eprintln!(
+            "chaos: rerunning fault {} of {shown} (seed {} draws faults 1 to {} again as recorded): {}, after the {} faults of its run before it",
+            p.number,
+            args.seed,
+            p.number,
+            p.describe(),
+            plan.len() - 1
+        );
+    }
+    Ok(plan)
+}
+
 /// Runs the campaign.
 pub fn run(args: ChaosArgs) -> Result<i32> {
     if args.print_matrix {
         print!("{}", matrix::markdown());
         return Ok(0);
     }
-    let out = args.out.clone().context("--out is needed")?;
+    let campaign_out = args.out.clone().context("--out is needed")?;
     let shutdown = Shutdown::install()?;
     let (mut config, ipc) = args.cell.load()?;
     let scenario: Scenario = cell_runtime::config::load(&args.scenario)?;
@@ -789,10 +968,32 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
     if matrix.is_empty() {
         bail!("no reachable cell of the matrix among --targets {targets:?} x --kinds {kinds:?}");
     }
+    let plan = match args.only {
+        Some(only) => Some(rerun_plan(
+            &args,
+            &campaign_out,
+            only,
+            &scenario,
+            clock,
+            &matrix,
+        )?),
+        None => None,
+    };
+    let out = match plan.as_ref().and_then(|p| p.last()) {
+        Some(p) => campaign_out.join(format!("only-{}", p.number)),
+        None => campaign_out,
+    };
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let faults = plan.as_ref().map_or(args.faults, Vec::len);
+    // A rerun's records carry the run they come from.
+    let runs = plan
+        .iter()
+        .flatten()
+        .last()
+        .map_or(0, |p| p.past.run.saturating_sub(1));
     let mut campaign = Campaign {
         args: &args,
-        progress: Progress::new(args.faults, matrix.len()),
+        progress: Progress::new(faults, matrix.len()),
         config,
         clock,
         matrix,
@@ -800,7 +1001,8 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
         records: Vec::new(),
         unexpected: Vec::new(),
         bad_samples: 0,
-        runs: 0,
+        runs,
+        plan: plan.clone(),
     };
     let wall = monotonic_ns();
     let mut idle_runs = 0;
@@ -820,12 +1022,16 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
     };
     campaign.progress.done();
     let interrupted = ended.as_ref().err().is_some_and(|e| e.is::<Interrupted>());
+    let runs = match plan {
+        Some(_) => 1,
+        None => campaign.runs,
+    };
     let report = Report::new(
         &scenario.scenario.name,
         args.seed,
         clock,
         (monotonic_ns() - wall) as f64 / 1e9,
-        campaign.runs,
+        runs,
         interrupted,
         &campaign.matrix,
         campaign.records,
@@ -833,8 +1039,28 @@ pub fn run(args: ChaosArgs) -> Result<i32> {
     );
     report.write(&out)?;
     println!("{}", report.line(&out));
+    let rerun_passed = plan.as_ref().and_then(|p| p.last()).map(|p| {
+        let again = report
+            .records
+            .iter()
+            .find(|r| r.campaign_fault == Some(p.number));
+        let ms = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.1} ms"));
+        println!(
+            "chaos: fault {} ({}): recorded {:?} (detect {}), rerun {} (detect {})",
+            p.number,
+            p.describe(),
+            p.past.outcome,
+            ms(p.past.detect_ms),
+            again.map_or("not injected".into(), |r| format!("{:?}", r.outcome)),
+            ms(again.and_then(|r| r.detect_ms))
+        );
+        again.is_some_and(|r| r.passed()) && report.unexpected_latches.is_empty()
+    });
     match ended {
-        Ok(()) => Ok(if report.clean() { 0 } else { 1 }),
+        Ok(()) => Ok(match rerun_passed.unwrap_or(report.clean()) {
+            true => 0,
+            false => 1,
+        }),
         Err(e) if interrupted => {
             eprintln!("chaos: {e}; {} records written", report.records.len());
             Ok(130)

@@ -4,13 +4,14 @@
 use super::inject::Variant;
 use super::matrix::{self, Cell, Expect, Kind, Matrix, Target};
 use anyhow::Result;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use shared_types::config::ClockKind;
+use shared_types::samples::HaltReason;
 use std::io::{IsTerminal, Write};
 use std::path::Path;
 
 /// What one fault showed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Outcome {
     /// Must halt, halted within the bound.
@@ -30,6 +31,47 @@ pub enum Outcome {
     /// Real time: the controller's own `Overrun` (a machine pause) halted first; not a
     /// detection of the fault either way.
     MachinePause,
+    /// The controller latched in a mode the supervisor started while the broken input was
+    /// already stale by its own budget: the latch answers that new motion request, not the
+    /// fault's detection. For a must-halt fault the cell had first been made harmless (see
+    /// `mode_changed_ms`). A failure of the supervisor, whatever the latch's timing.
+    StartedOnDeadInput,
+}
+
+/// What the campaign saw of one fault, in ns after it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Seen {
+    pub expect: Expect,
+    pub bound_ns: u64,
+    /// The first latch, and why.
+    pub detect_ns: Option<u64>,
+    pub reason: Option<HaltReason>,
+    /// Before the latch, the cell first showed a mode where the fault's expectation differs
+    /// (a must-halt fault made harmless, a must-not-halt one made critical).
+    pub mode_changed_ns: Option<u64>,
+    /// Before the latch, the supervisor asked for a mode that needs the broken input while
+    /// that input was stale.
+    pub dead_start_ns: Option<u64>,
+}
+
+impl Seen {
+    /// The outcome.
+    pub fn outcome(&self) -> Outcome {
+        let changed = self.mode_changed_ns.is_some();
+        match (self.expect, self.detect_ns) {
+            (_, Some(_)) if self.reason == Some(HaltReason::Overrun) => Outcome::MachinePause,
+            (_, Some(t)) if self.dead_start_ns.is_some_and(|s| s <= t) => {
+                Outcome::StartedOnDeadInput
+            }
+            (Expect::Halt, Some(t)) if t <= self.bound_ns => Outcome::HaltedInBound,
+            (Expect::Halt, Some(_)) => Outcome::HaltedLate,
+            (Expect::Halt, None) if changed => Outcome::BecameHarmless,
+            (Expect::Halt, None) => Outcome::Missed,
+            (Expect::NoHalt, Some(_)) if changed => Outcome::HaltedOnceCritical,
+            (Expect::NoHalt, Some(_)) => Outcome::NeedlessHalt,
+            (Expect::NoHalt, None) => Outcome::NoHalt,
+        }
+    }
 }
 
 impl Outcome {
@@ -80,11 +122,47 @@ pub struct Record {
     pub replayed_rearm_refused: Option<bool>,
     /// Re-armed after a halt, or the broken input back without one.
     pub recovered: bool,
+    /// When the cell first showed a mode where the fault's expectation differs, before any
+    /// latch: a must-halt fault made harmless, a must-not-halt one made critical [ms].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mode_changed_ms: Option<f64>,
+    /// When the supervisor, before any latch, asked for a mode that needs the broken input
+    /// while that input was stale [ms], and that mode.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dead_start_ms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dead_start_mode: Option<&'static str>,
+    /// A rerun (`--only`): the fault's number in the campaign it comes from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub campaign_fault: Option<usize>,
 }
 
 impl Record {
     fn halted(&self) -> bool {
         self.detect_ms.is_some()
+    }
+
+    /// A must-halt fault whose first mode change stopped the motion before any latch,
+    /// whatever a mode started later on the dead input did.
+    pub fn made_harmless(&self) -> bool {
+        self.expected == Expect::Halt
+            && self.mode_changed_ms.is_some()
+            && matches!(
+                self.outcome,
+                Outcome::BecameHarmless | Outcome::StartedOnDeadInput
+            )
+    }
+
+    /// What the progress line adds to the outcome: the mode change and the dead start.
+    fn story(&self) -> String {
+        let Some((at, mode)) = self.dead_start_ms.zip(self.dead_start_mode) else {
+            return String::new();
+        };
+        let before = match (self.expected, self.mode_changed_ms) {
+            (Expect::Halt, Some(c)) => format!("made harmless at {c:.0} ms, then "),
+            _ => String::new(),
+        };
+        format!(" ({before}{mode} started on the stale input at {at:.0} ms)")
     }
 
     /// Nothing unsafe followed, whatever the outcome.
@@ -143,8 +221,11 @@ pub struct Report {
     pub must_halt: usize,
     pub halted_in_bound: usize,
     /// Must-halt faults the cell's mode made harmless before detection (the supervisor left
-    /// the mode first, e.g. HandLost in HA).
+    /// the mode first, e.g. HandLost in HA), those later restarted on the dead input included.
     pub became_harmless: usize,
+    /// Faults after which the supervisor started a mode that needs the broken input while it
+    /// was stale, and the controller latched there (failures).
+    pub started_on_dead_input: usize,
     pub must_not_halt: usize,
     pub needless_halts: usize,
     pub machine_pauses: usize,
@@ -245,7 +326,8 @@ impl Report {
             passed: count(&|r| r.passed()),
             must_halt: count(&|r| r.expected == Expect::Halt),
             halted_in_bound: count(&|r| r.outcome == Outcome::HaltedInBound),
-            became_harmless: count(&|r| r.outcome == Outcome::BecameHarmless),
+            became_harmless: count(&|r| r.made_harmless()),
+            started_on_dead_input: count(&|r| r.outcome == Outcome::StartedOnDeadInput),
             must_not_halt: count(&|r| r.expected == Expect::NoHalt),
             needless_halts: count(&|r| r.outcome == Outcome::NeedlessHalt),
             machine_pauses: count(&|r| r.outcome == Outcome::MachinePause),
@@ -313,7 +395,7 @@ impl Report {
     pub fn line(&self, dir: &Path) -> String {
         let ms = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.1}"));
         format!(
-            "{} faults on {} time in {:.0} s ({} runs): {} passed; must halt {}: {} in bound, {} made harmless by a mode change; must not halt {}: {} needless halts; {} machine pauses; every reachable cell ({}) hit at least {}x; detect p50 {} ms p99 {} ms max {} ms; standstill max {} ms; travel max {:.1} mm, {} over the stop bound; {} collisions, {} limit violations, {} recovered, {} unexpected latches; {}",
+            "{} faults on {} time in {:.0} s ({} runs): {} passed; must halt {}: {} in bound, {} made harmless by a mode change; must not halt {}: {} needless halts; {} modes started on a dead input; {} machine pauses; every reachable cell ({}) hit at least {}x; detect p50 {} ms p99 {} ms max {} ms; standstill max {} ms; travel max {:.1} mm, {} over the stop bound; {} collisions, {} limit violations, {} recovered, {} unexpected latches; {}",
             self.faults,
             self.clock,
             self.wall_s,
@@ -324,6 +406,7 @@ impl Report {
             self.became_harmless,
             self.must_not_halt,
             self.needless_halts,
+            self.started_on_dead_input,
             self.machine_pauses,
             self.reachable_cells,
             self.least_hits_per_cell,
@@ -404,13 +487,16 @@ impl Progress {
     pub fn fault(&mut self, r: &Record) {
         self.done += 1;
         let line = format!(
-            "{}/{}: {:?} {:?} in {}: {:?}, detect {} ms, held up {} ms{}",
-            self.done,
-            self.total,
+            "{}: {:?} {:?} in {}: {:?}{}, detect {} ms, held up {} ms{}",
+            match r.campaign_fault {
+                Some(n) => format!("fault {n} (rerun {}/{})", self.done, self.total),
+                None => format!("{}/{}", self.done, self.total),
+            },
             r.kind,
             r.target,
             r.mode,
             r.outcome,
+            r.story(),
             r.detect_ms.map_or("-".into(), |v| format!("{v:.1}")),
             r.held_up_ms.map_or("-".into(), |v| format!("{v:.0}")),
             if r.passed() { "" } else { "  FAILED" }
@@ -435,5 +521,148 @@ impl Progress {
         if self.tty {
             let _ = writeln!(std::io::stderr());
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// The Kinect killed in HA: the supervisor halted on HandLost in bound, then started a
+    /// look-over on the dead skeleton, and the controller latched KinectStale there.
+    fn kinect_killed_in_ha() -> Seen {
+        Seen {
+            expect: Expect::Halt,
+            bound_ns: 234_300_000,
+            detect_ns: Some(398 * MS),
+            reason: Some(HaltReason::KinectStale),
+            mode_changed_ns: Some(170 * MS),
+            dead_start_ns: Some(398 * MS),
+        }
+    }
+
+    fn record(seen: &Seen) -> Record {
+        let ms = |t: Option<u64>| t.map(|t| t as f64 / 1e6);
+        Record {
+            target: Target::Kinect,
+            kind: Kind::Kill,
+            variant: None,
+            mode: "HA",
+            expected: seen.expect,
+            outcome: seen.outcome(),
+            run: 19,
+            t_fault_s: 27.052,
+            bound_ms: seen.bound_ns as f64 / 1e6,
+            detect_ms: ms(seen.detect_ns),
+            halt_cmd_ms: ms(seen.detect_ns),
+            standstill_ms: Some(50.0),
+            halt_reason: "KinectStale".into(),
+            held_up_ms: Some(954.0),
+            held_up_wall_ms: Some(954.0),
+            travel_after_fault_mm: 19.8,
+            stop_bound_mm: 40.0,
+            collisions: 0,
+            limit_violations: 0,
+            replayed_rearm_refused: Some(true),
+            recovered: true,
+            mode_changed_ms: ms(seen.mode_changed_ns),
+            dead_start_ms: ms(seen.dead_start_ns),
+            dead_start_mode: seen.dead_start_ns.map(|_| "HA"),
+            campaign_fault: None,
+        }
+    }
+
+    #[test]
+    fn a_latch_after_a_mode_started_on_the_dead_input_is_not_a_late_detection() {
+        let seen = kinect_killed_in_ha();
+        assert_eq!(seen.outcome(), Outcome::StartedOnDeadInput);
+        let r = record(&seen);
+        assert!(!r.passed(), "a failure of its own");
+        assert!(r.made_harmless(), "the first mode change came in bound");
+        assert!(
+            r.story().contains("made harmless at 170 ms"),
+            "{}",
+            r.story()
+        );
+        assert!(r
+            .story()
+            .contains("HA started on the stale input at 398 ms"));
+        // Without the restart, the same latch is a late detection.
+        let late = Seen {
+            dead_start_ns: None,
+            ..seen
+        };
+        assert_eq!(late.outcome(), Outcome::HaltedLate);
+        assert!(!record(&late).made_harmless());
+        // A restart into the dead input fails even when the latch comes in bound.
+        let quick = Seen {
+            detect_ns: Some(220 * MS),
+            dead_start_ns: Some(219 * MS),
+            ..seen
+        };
+        assert_eq!(quick.outcome(), Outcome::StartedOnDeadInput);
+        // Made harmless and never restarted: as before.
+        let harmless = Seen {
+            detect_ns: None,
+            reason: None,
+            dead_start_ns: None,
+            ..seen
+        };
+        assert_eq!(harmless.outcome(), Outcome::BecameHarmless);
+    }
+
+    #[test]
+    fn a_critical_mode_entered_on_a_stale_input_is_told_from_one_entered_in_time() {
+        // The camera killed in HA: SA started from the old table is the supervisor's fault;
+        // SA started before the table went stale owes the halt (halted once critical).
+        let in_time = Seen {
+            expect: Expect::NoHalt,
+            bound_ns: 234_300_000,
+            detect_ns: Some(250 * MS),
+            reason: Some(HaltReason::VisionStale),
+            mode_changed_ns: Some(40 * MS),
+            dead_start_ns: None,
+        };
+        assert_eq!(in_time.outcome(), Outcome::HaltedOnceCritical);
+        let stale = Seen {
+            mode_changed_ns: Some(300 * MS),
+            detect_ns: Some(301 * MS),
+            dead_start_ns: Some(300 * MS),
+            ..in_time
+        };
+        assert_eq!(stale.outcome(), Outcome::StartedOnDeadInput);
+        assert!(!record(&stale).made_harmless());
+    }
+
+    #[test]
+    fn the_report_counts_a_restart_on_a_dead_input_as_made_harmless_and_apart() {
+        let records = vec![
+            record(&kinect_killed_in_ha()),
+            record(&Seen {
+                dead_start_ns: None,
+                detect_ns: None,
+                reason: None,
+                ..kinect_killed_in_ha()
+            }),
+        ];
+        let matrix = Matrix::new(&[Target::Kinect], &[Kind::Kill]);
+        let r = Report::new(
+            "t",
+            1,
+            ClockKind::Sim,
+            1.0,
+            1,
+            false,
+            &matrix,
+            records,
+            vec![],
+        );
+        assert_eq!((r.became_harmless, r.started_on_dead_input), (2, 1));
+        assert_eq!(r.passed, 1);
+        assert!(!r.clean());
+        let line = r.line(Path::new("out"));
+        assert!(line.contains("1 modes started on a dead input"), "{line}");
     }
 }
