@@ -470,14 +470,19 @@ mod tests {
     /// but its publisher has gone quiet: SA on the other screw must wait for a fresh table.
     #[test]
     fn sa_never_starts_from_the_table_of_a_screw_vision_gone_quiet() {
-        let (b, last) = tightening_when_vision_breaks(Vision::Dead, 170 * MS);
+        no_sa_until_vision_is_back(Vision::Dead, 170 * MS, "a table");
+    }
+
+    /// CT ends `after` the vision fault; SA must not start before vision is back, then must.
+    fn no_sa_until_vision_is_back(vision: Vision, after: u64, what: &str) {
+        let (b, last) = tightening_when_vision_breaks(vision, after);
         let sa: Vec<_> = b
             .modes_in(last, b.now)
             .filter(|(_, m, _)| *m == Mode::ScrewApproach)
             .collect();
         assert!(
             sa.is_empty(),
-            "SA from a table {} ms old",
+            "SA from {what} {} ms old",
             sa.first().map_or(0, |(t, ..)| (t - last) / MS)
         );
         assert_eq!(b.latches, [], "the controller would latch");
@@ -490,18 +495,7 @@ mod tests {
     fn sa_never_starts_from_a_stuck_camera_s_table() {
         // Stuck on the last frame captured before 1 s.
         let stuck = Vision::Holes(TWO_SCREWS, Some(29 * FRAME_NS + 5 * MS));
-        let (b, last) = tightening_when_vision_breaks(stuck, 250 * MS);
-        let sa: Vec<_> = b
-            .modes_in(last, b.now)
-            .filter(|(_, m, _)| *m == Mode::ScrewApproach)
-            .collect();
-        assert!(
-            sa.is_empty(),
-            "SA from a frame {} ms old",
-            sa.first().map_or(0, |(t, ..)| (t - last) / MS)
-        );
-        assert_eq!(b.latches, [], "the controller would latch");
-        vision_back_starts_sa_on_fresh_data(b);
+        no_sa_until_vision_is_back(stuck, 250 * MS, "a frame");
     }
 
     #[test]
