@@ -337,9 +337,7 @@ pub fn signal_camera_in_sa(iso: &Isolation, config: &Path, signal: i32) -> (Proc
     });
     // SAFETY: the camera is a child of our child, started for this test.
     unsafe { libc::kill(camera, signal) };
-    let halt = cell.wait_for(Duration::from_secs(300), "a fault halt", |l| {
-        l.split("FAULT HALT: ").nth(1).map(str::to_string)
-    });
+    let halt = cell.wait_for(Duration::from_secs(300), "a fault halt", fault_halt_reason);
     (cell, halt)
 }
 
