@@ -2,7 +2,7 @@
 //! cells (grid, order, timing, noise, light, calibration errors, flank distance), fits the
 //! camera mount and teaches the approach where the mount is off, and runs each on simulated
 //! time. On the first cells of seed 1 every screw must be touched without collision and every
-//! touch must land within 0.5 mm of the screw's axis: two cells in the fast tier, four (one
+//! touch must land within 0.5 mm of the screw's axis: one cell in the fast tier, four (one
 //! with its camera mount off) in the long one. The full 20-cell bench is `cell eval accuracy`
 //! (README, "Where the tool lands").
 
@@ -10,12 +10,12 @@ use cell_integration::{bin, shipped_config, Proc};
 use std::time::Duration;
 
 #[test]
-fn two_generated_cells_land_every_screw_within_half_a_millimetre() {
-    generated_cells_land_within_half_a_millimetre(2);
+fn a_generated_cell_lands_every_screw_within_half_a_millimetre() {
+    generated_cells_land_within_half_a_millimetre(1);
 }
 
 #[test]
-#[ignore = "long tier: the same bench on twice the cells, one of them with its camera mount off"]
+#[ignore = "long tier: the same bench on four cells, one of them with its camera mount off"]
 fn four_generated_cells_land_every_screw_within_half_a_millimetre() {
     let cells = generated_cells_land_within_half_a_millimetre(4);
     assert!(

@@ -95,6 +95,7 @@ fn replayed_duration(original: &serde_json::Value) -> String {
 }
 
 #[test]
+#[ignore = "long tier: a full-length real-time run; the fast tier replays into a cell in the refusal test below and with the recorded spacing in recorder.rs"]
 fn replayed_perception_reproduces_the_mode_sequence_in_real_time() {
     let (original, mcap) = recorded();
     // Issue 13: the replay works from what `cell run` keeps by default, JPEG frames only.
