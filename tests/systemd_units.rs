@@ -138,6 +138,40 @@ fn the_units_keep_the_safety_contract() {
     assert!(root.path().join("etc/robotcell/cell.toml").is_file());
 }
 
+/// systemd gives each unit the time between SIGTERM and SIGKILL that `cell run` gives the same
+/// process: the recorder its longer one, to finish its file.
+#[test]
+fn the_units_stop_timeouts_are_the_launchers() {
+    let root = install();
+    let config: shared_types::config::CellConfig =
+        toml::from_str(&std::fs::read_to_string(cell_integration::shipped_config()).unwrap())
+            .unwrap();
+    let timeout_ms = |name: &str| -> u64 {
+        let u = unit(root.path(), name);
+        let value = u
+            .lines()
+            .find_map(|l| l.strip_prefix("TimeoutStopSec="))
+            .unwrap_or_else(|| panic!("{name} has no TimeoutStopSec"));
+        let seconds: u64 = value.trim_end_matches('s').parse().unwrap();
+        seconds * 1000
+    };
+    let launcher = &config.launcher;
+    assert_eq!(
+        timeout_ms("robotcell-tap.service"),
+        launcher.tool_stop_timeout_ms
+    );
+    for name in [
+        "camera",
+        "kinect",
+        "screw-vision",
+        "supervisor",
+        "world-sim",
+    ] {
+        let unit = format!("robotcell-{name}.service");
+        assert_eq!(timeout_ms(&unit), launcher.stop_timeout_ms, "{unit}");
+    }
+}
+
 /// Even if someone edits a unit to pass `--clock sim`, the controller refuses to start: systemd
 /// sets INVOCATION_ID for every unit, and no process takes the simulated clock under it.
 #[test]

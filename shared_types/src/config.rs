@@ -567,6 +567,10 @@ pub struct LauncherConfig {
     pub start_limit_interval_s: f64,
     /// Time a child gets between SIGTERM and SIGKILL [ms] (TimeoutStopSec).
     pub stop_timeout_ms: u64,
+    /// The same for a tool (the recorder) [ms]. After SIGTERM it still encodes the frames it
+    /// has queued, writes the last chunk and the file's summary; killed sooner, it leaves an
+    /// unfinished file. robotcell-tap.service's TimeoutStopSec is the same.
+    pub tool_stop_timeout_ms: u64,
     /// The processes, started in this order.
     #[serde(default, rename = "process")]
     pub processes: Vec<ProcessConfig>,
@@ -595,6 +599,12 @@ impl CheckConfig for LauncherConfig {
         check_number(
             &join(key, "stop_timeout_ms"),
             self.stop_timeout_ms as f64,
+            1.0,
+            600_000.0,
+        )?;
+        check_number(
+            &join(key, "tool_stop_timeout_ms"),
+            self.tool_stop_timeout_ms as f64,
             1.0,
             600_000.0,
         )?;

@@ -137,6 +137,8 @@ pub struct Session {
     pub clock: Clock,
     drops_seen: Vec<(String, u32)>,
     participants_at_stop: Vec<cell_runtime::sim_clock::ParticipantInfo>,
+    /// The processes that ignored SIGTERM for their stop timeout and were killed.
+    pub killed_at_stop: Vec<String>,
     ipc: IpcSettings,
 }
 
@@ -207,6 +209,7 @@ impl Session {
             clock,
             drops_seen: Vec::new(),
             participants_at_stop: Vec::new(),
+            killed_at_stop: Vec::new(),
             ipc: ipc.clone(),
         })
     }
@@ -368,7 +371,7 @@ impl Session {
             }
             std::thread::sleep(Duration::from_nanos(STOP_STEP_NS));
         };
-        self.launcher.stop_all(&mut pump);
+        self.killed_at_stop = self.launcher.stop_all(&mut pump);
         self.clock.leave();
     }
 
@@ -393,6 +396,9 @@ impl Session {
     }
 }
 
+/// The recorder's name among the cell's processes.
+const TAP: &str = "tap";
+
 /// The recorder as a process of the cell: `cell tap --out FILE`, at low priority.
 fn tap_process(target: TapTarget<'_>) -> ProcessConfig {
     let mut args = vec![
@@ -409,7 +415,7 @@ fn tap_process(target: TapTarget<'_>) -> ProcessConfig {
         args.extend(["--blackbox".into(), dir.display().to_string()]);
     }
     ProcessConfig {
-        name: "tap".into(),
+        name: TAP.into(),
         binary: "cell".into(),
         args,
         role: shared_types::config::ProcessRole::Tool,
@@ -488,7 +494,16 @@ pub fn run(args: RunArgs) -> Result<i32> {
         session.wall_elapsed_s(),
     );
     session.stop(&reason);
-    if let Some(mcap) = &mcap {
+    let unfinished = mcap
+        .as_ref()
+        .filter(|_| session.killed_at_stop.iter().any(|n| n == TAP));
+    if let Some(mcap) = unfinished {
+        session.say(&format!(
+            "the tap was killed before it finished {}: the file is unfinished (its finished chunks \
+             are readable); raise [launcher] tool_stop_timeout_ms",
+            mcap.display()
+        ));
+    } else if let Some(mcap) = &mcap {
         match cell_recorder::plot_figure3(mcap, &out.join("figure3.png")) {
             Ok(_) => session.say(&format!(
                 "recorded {}; Fig. 3 in {}",
@@ -498,8 +513,9 @@ pub fn run(args: RunArgs) -> Result<i32> {
             Err(e) => session.say(&format!("no figure: {e}")),
         }
     }
+    let unfinished = unfinished.is_some();
     let Some(scenario) = scenario else {
-        let failed = session.failed();
+        let failed = session.failed() || unfinished;
         session.finish();
         return Ok(if failed { 1 } else { 0 });
     };
@@ -524,7 +540,7 @@ pub fn run(args: RunArgs) -> Result<i32> {
         summary.final_offsets_mm,
         out.join("summary.json").display()
     ));
-    let failed = session.failed();
+    let failed = session.failed() || unfinished;
     session.finish();
     Ok(if summary.success() && !failed { 0 } else { 1 })
 }
@@ -661,12 +677,13 @@ impl Launcher {
     }
 
     /// SIGTERM each child (the controller first, then in reverse start order), SIGKILL it
-    /// after the stop timeout, reap it.
+    /// after the stop timeout (a tool's own: the recorder finishes its file), reap it.
     /// `pump` passes the time between looks at a stopping child: a wall-clock sleep, or on
     /// simulated time the launcher's turn at the barrier, so that the cell's time moves in
     /// small steps while it stops and no process outlives its inputs for long.
-    fn stop_all(&mut self, pump: &mut dyn FnMut()) {
-        let timeout = Duration::from_millis(self.config.stop_timeout_ms);
+    /// Returns the names of the children it had to kill.
+    fn stop_all(&mut self, pump: &mut dyn FnMut()) -> Vec<String> {
+        let mut killed = Vec::new();
         // The controller first, so it brings the arm to rest while its inputs are all alive;
         // then the rest in reverse start order.
         let mut order: Vec<usize> = (0..self.processes.len()).rev().collect();
@@ -676,6 +693,10 @@ impl Launcher {
                 continue;
             };
             let name = self.processes[i].spec.name.clone();
+            let timeout = Duration::from_millis(match self.processes[i].spec.role {
+                ProcessRole::Tool => self.config.tool_stop_timeout_ms,
+                _ => self.config.stop_timeout_ms,
+            });
             // SAFETY: signalling our own child by its pid.
             unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
             let status = wait_with_timeout(&mut child, timeout, pump).unwrap_or_else(|| {
@@ -684,10 +705,12 @@ impl Launcher {
                     timeout.as_millis()
                 ));
                 let _ = child.kill();
+                killed.push(name.clone());
                 child.wait().unwrap_or_else(|_| ExitStatus::from_raw(0))
             });
             self.say(&format!("stopped {name} ({})", describe(status)));
         }
+        killed
     }
 }
 

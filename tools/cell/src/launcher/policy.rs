@@ -78,6 +78,7 @@ mod tests {
             start_limit_burst: 3,
             start_limit_interval_s: 10.0,
             stop_timeout_ms: 1000,
+            tool_stop_timeout_ms: 10_000,
             processes: vec![],
         }
     }
