@@ -46,7 +46,9 @@ const EXPORT_IDLE: Duration = Duration::from_micros(200);
 const CLOCK_SUFFIX: &str = "clock";
 
 fn main() -> ExitCode {
-    cli::process_main("cell-bridge", || run(Args::parse()))
+    cli::process_main("cell-bridge", || {
+        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

@@ -5,7 +5,6 @@ use cell_camera::gate::{q_at_capture, FrameCounters, RateLimit, SkipReason};
 use cell_camera::{CaptureInput, CaptureScene, FrameSource, OpenCvCapture, RenderSetup, SimSource};
 use cell_runtime::clock::{now_ns, Clock, Ticker};
 use cell_runtime::{cli, node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
-use clap::Parser;
 use shared_types::config::ClockKind;
 use shared_types::samples::{encoding, CameraImage, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::streams;
@@ -54,7 +53,9 @@ impl StuckFrame {
 }
 
 fn main() -> ExitCode {
-    cli::process_main("cell-camera", || run(Args::parse()))
+    cli::process_main("cell-camera", || {
+        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

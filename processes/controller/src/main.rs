@@ -172,7 +172,9 @@ fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    cell_runtime::cli::process_main("cell-controller", || run(Args::parse()))
+    cell_runtime::cli::process_main("cell-controller", || {
+        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
+    })
 }
 
 fn run(args: Args) -> Result<()> {

@@ -6,7 +6,6 @@ use cell_kinect::{udp, RateLimit};
 use cell_runtime::clock::{monotonic_ns, Clock, Ticker};
 use cell_runtime::sim_clock::Rank;
 use cell_runtime::{cli, node::CellNode, notify, ports::Publisher, signals::Shutdown};
-use clap::Parser;
 use serde_json::json;
 use shared_types::{samples::KinectSkeleton, scenario::Scenario, streams};
 use std::{net::UdpSocket, process::ExitCode, time::Duration};
@@ -20,7 +19,9 @@ enum Input {
 }
 
 fn main() -> ExitCode {
-    cli::process_main("cell-kinect", || run(Args::parse()))
+    cli::process_main("cell-kinect", || {
+        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

@@ -31,6 +31,7 @@ pub mod clock;
 pub mod config;
 pub mod hosts;
 pub mod liveness;
+pub mod man;
 pub mod node;
 pub mod notify;
 pub mod ports;

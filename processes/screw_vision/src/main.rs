@@ -43,7 +43,9 @@ fn publish_table(
 }
 
 fn main() -> std::process::ExitCode {
-    cell_runtime::cli::process_main("cell-screw-vision", || run(Args::parse()))
+    cell_runtime::cli::process_main("cell-screw-vision", || {
+        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

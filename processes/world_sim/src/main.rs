@@ -25,7 +25,9 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    cell_runtime::cli::process_main("cell-world-sim", || run(Args::parse()))
+    cell_runtime::cli::process_main("cell-world-sim", || {
+        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

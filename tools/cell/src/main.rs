@@ -11,6 +11,7 @@ mod calibrate;
 mod chaos;
 mod chaos_plot;
 mod check;
+mod cleanup;
 mod install;
 mod launcher;
 mod own_cell;
@@ -50,6 +51,8 @@ enum Command {
     Top(top::TopArgs),
     /// Lay the cell out under a root folder (binaries, systemd units, config) for packaging.
     Install(install::InstallArgs),
+    /// Remove a stopped cell's shared memory (refused while any of its processes runs).
+    Cleanup(cleanup::CleanupArgs),
     /// Record every stream of the table to MCAP (raw and Foxglove channels).
     Tap(cell_recorder::TapArgs),
     /// Draw the paper's Fig. 3 (task error and joint velocities over the modes) from an MCAP.
@@ -103,7 +106,7 @@ enum BenchCommand {
 
 fn main() {
     cell_runtime::cli::init_logging(std::io::stderr);
-    let cli = Cli::parse();
+    let cli = cell_runtime::man::parse_or_write_man_pages::<Cli>();
     let result = match cli.command {
         Command::Run(args) => launcher::run(args),
         Command::Check(args) => check::run(args),
@@ -112,6 +115,7 @@ fn main() {
         Command::Calibrate(args) => calibrate::run(args),
         Command::Chaos(args) => chaos::run(args),
         Command::Install(args) => install::run(args),
+        Command::Cleanup(args) => cleanup::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => bench_ipc::run(args),
         Command::Bench(BenchCommand::Bridge(args)) => bench_bridge::run(args),
         Command::Bench(BenchCommand::Control(args)) => bench_control::run(args),

@@ -1,0 +1,101 @@
+//! Man pages from the clap definitions that `--help` prints, so the two never disagree. Every
+//! binary of the cell writes its own with `--man-pages DIR` (the Debian package ships them).
+
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+
+/// The first argument that asks a binary for its man pages instead of running it.
+pub const MAN_PAGES_FLAG: &str = "--man-pages";
+
+/// Parses the command line as `A`, or, when the first argument is [`MAN_PAGES_FLAG`] `DIR`,
+/// writes `A`'s man pages to DIR (one per command and subcommand: `cell.1`, `cell-run.1`, ...),
+/// prints their paths and exits.
+pub fn parse_or_write_man_pages<A: clap::Parser>() -> A {
+    let mut args = std::env::args_os().skip(1);
+    if args.next().as_deref() != Some(OsStr::new(MAN_PAGES_FLAG)) {
+        return A::parse();
+    }
+    let Some(dir) = args.next().map(PathBuf::from) else {
+        eprintln!("{MAN_PAGES_FLAG} needs the folder to write the pages to");
+        std::process::exit(2);
+    };
+    // The page is named for the binary (`cell-controller.1`), not the crate clap names it by.
+    let binary = std::env::args_os()
+        .next()
+        .map(PathBuf::from)
+        .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()));
+    let mut command = A::command();
+    if let Some(binary) = binary {
+        // clap names commands by &'static str; this process exits once the pages are written.
+        command = command.name(&*Box::leak(binary.into_boxed_str()));
+    }
+    match write_man_pages(command, &dir) {
+        Ok(pages) => {
+            for page in pages {
+                println!("{}", page.display());
+            }
+            std::process::exit(0)
+        }
+        Err(e) => {
+            eprintln!("cannot write man pages to {}: {e}", dir.display());
+            std::process::exit(1)
+        }
+    }
+}
+
+/// Writes the pages of `command` and its subcommands (section 1) to `dir`, created if
+/// missing; returns their paths, sorted.
+pub fn write_man_pages(command: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    clap_mangen::generate_to(command, dir)?;
+    let mut pages: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension() == Some(OsStr::new("1")))
+        .collect();
+    pages.sort();
+    Ok(pages)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A command with a subcommand, as the cell's binaries are built.
+    #[derive(clap::Parser)]
+    #[command(
+        name = "demo",
+        about = "A demo",
+        after_help = "Example:\n  demo go --fast"
+    )]
+    struct Demo {
+        #[command(subcommand)]
+        command: Sub,
+    }
+
+    #[derive(clap::Subcommand)]
+    enum Sub {
+        /// Go somewhere.
+        Go {
+            /// Quickly.
+            #[arg(long)]
+            fast: bool,
+        },
+    }
+
+    #[test]
+    fn every_command_and_subcommand_gets_a_page_with_its_options() {
+        let dir = tempfile::tempdir().unwrap();
+        let pages = write_man_pages(<Demo as clap::CommandFactory>::command(), dir.path()).unwrap();
+        let names: Vec<String> = pages
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.contains(&"demo.1".into()), "{names:?}");
+        assert!(names.contains(&"demo-go.1".into()), "{names:?}");
+        let go = std::fs::read_to_string(dir.path().join("demo-go.1")).unwrap();
+        assert!(go.contains(".TH demo-go 1"), "{go}");
+        assert!(go.contains("fast") && go.contains("Quickly"), "{go}");
+        let top = std::fs::read_to_string(dir.path().join("demo.1")).unwrap();
+        assert!(top.contains("demo go \\-\\-fast"), "{top}");
+    }
+}
