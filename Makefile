@@ -2,6 +2,7 @@
 #   make demo        installs what is missing, builds, runs the simulated three-screw experiment
 #   make test        installs what is missing, builds, runs the fast tier of the tests
 #   make test-long   the long tier: real-time runs, full-size campaigns and benches
+#   make deb         the Debian package, target/debian/robotcell_VERSION_amd64.deb
 #   make bench       the benchmarks (criterion and `cell bench`), on release binaries
 #   make lint        cargo fmt --check and clippy -D warnings
 #
@@ -13,7 +14,7 @@ PROFILE := checked
 BIN := target/$(PROFILE)
 RELEASE := target/release
 
-.PHONY: deps build build-release test test-long demo bench lint fmt-check clippy
+.PHONY: deps build build-release test test-long demo bench lint fmt-check clippy deb
 
 deps:
 	@./tools/install-deps.sh
@@ -27,12 +28,20 @@ build: deps
 build-release: deps
 	$(CARGO) build --release --workspace --bins
 
+# The Debian package (tools/make-deb.sh): target/debian/robotcell_VERSION_amd64.deb, its
+# -dbgsym, and lintian's verdict.
+deb: build-release
+	@./tools/install-deps.sh deb
+	./tools/make-deb.sh release
+
 # A tier is a choice of tests, never a looser assertion: the long tier is the tests marked
 # #[ignore = "long tier: ..."] (README, "Tests").
 test: build
 	ROBOTCELL_BIN_DIR=$(CURDIR)/$(BIN) ./tools/test-tier.sh fast
 
+# The long tier's package test also needs make-deb's tools and a container (install-deps groups).
 test-long: build
+	@./tools/install-deps.sh deb nspawn
 	ROBOTCELL_BIN_DIR=$(CURDIR)/$(BIN) ./tools/test-tier.sh long
 
 # The paper's experiment: three screws touched one after another (deploy/scenarios).

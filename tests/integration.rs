@@ -29,6 +29,7 @@ mod safety_paths;
 mod screw_vision;
 mod sim_time;
 mod stuck_camera;
+mod systemd_container;
 mod systemd_units;
 mod top;
 mod world_sim;

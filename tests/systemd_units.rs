@@ -191,3 +191,55 @@ fn the_controller_refuses_the_simulated_clock_under_systemd() {
         "{stderr}"
     );
 }
+
+/// The Debian package (tools/cell/Cargo.toml, `[package.metadata.deb]`) ships the binaries
+/// and units `cell install` lays out, to the same folder for the binaries.
+#[test]
+fn the_package_ships_what_cell_install_lays_out() {
+    let root = install();
+    let names = |dir: &Path| -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    let manifest: toml::Value = toml::from_str(
+        &std::fs::read_to_string(cell_integration::workspace().join("tools/cell/Cargo.toml"))
+            .unwrap(),
+    )
+    .unwrap();
+    let assets = manifest["package"]["metadata"]["deb"]["assets"]
+        .as_array()
+        .unwrap();
+    let mut packaged: Vec<String> = assets
+        .iter()
+        .filter_map(|a| a.as_array())
+        .filter(|a| a[1].as_str() == Some("usr/lib/robotcell/bin/"))
+        .map(|a| {
+            a[0].as_str()
+                .unwrap()
+                .trim_start_matches("target/release/")
+                .to_string()
+        })
+        .collect();
+    packaged.sort();
+    assert_eq!(packaged, names(&root.path().join("usr/lib/robotcell/bin")));
+    // The units: the package takes deploy/systemd's by glob, cell install has each built in.
+    let deploy = cell_integration::workspace().join("deploy/systemd");
+    let shipped: Vec<String> = names(&deploy)
+        .into_iter()
+        .filter(|n| n.ends_with(".service") || n.ends_with(".target"))
+        .collect();
+    assert_eq!(shipped, names(&root.path().join("usr/lib/systemd/system")));
+    // The Debian changelog's newest entry is the workspace's version.
+    let changelog =
+        std::fs::read_to_string(cell_integration::workspace().join("deploy/debian/changelog"))
+            .unwrap();
+    let newest = changelog.lines().next().unwrap_or("");
+    assert!(
+        newest.starts_with(&format!("robotcell ({}) ", env!("CARGO_PKG_VERSION"))),
+        "deploy/debian/changelog starts with {newest:?}"
+    );
+}

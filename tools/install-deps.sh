@@ -5,7 +5,8 @@
 # terminal UI drives it in a tmux pane), and the PyPI `mcap` reader that
 # tools/recorder/validate_mcap.py uses (CI and tests/bridge_remote_recorder.rs run it), in a
 # venv of its own at target/pyenv: a stock Debian 12 python3 refuses pip installs outside one
-# (PEP 668). Debian 12; runs apt-get as root, or through sudo.
+# (PEP 668). Debian 12; runs apt-get as root, or through sudo. Groups of optional packages
+# follow as arguments (see below).
 set -euo pipefail
 
 missing=()
@@ -17,6 +18,26 @@ command -v systemd-analyze >/dev/null 2>&1 || missing+=(systemd)
 command -v tmux >/dev/null 2>&1 || missing+=(tmux)
 command -v python3 >/dev/null 2>&1 || missing+=(python3)
 python3 -c 'import ensurepip, venv' 2>/dev/null || missing+=(python3-venv)
+# `install-deps.sh deb`: what `make deb` needs besides the build (dpkg-shlibdeps computes the
+# package's Depends; lintian checks it). `install-deps.sh nspawn`: what the long tier's test
+# under a real systemd needs (a Debian 12 tree booted with systemd-nspawn).
+for group in "$@"; do
+    case $group in
+    deb)
+        command -v dpkg-shlibdeps >/dev/null 2>&1 || missing+=(dpkg-dev)
+        command -v lintian >/dev/null 2>&1 || missing+=(lintian)
+        command -v objcopy >/dev/null 2>&1 || missing+=(binutils)
+        ;;
+    nspawn)
+        command -v systemd-nspawn >/dev/null 2>&1 || missing+=(systemd-container)
+        command -v debootstrap >/dev/null 2>&1 || missing+=(debootstrap)
+        ;;
+    *)
+        echo "install-deps: unknown group $group (deb, nspawn)" >&2
+        exit 2
+        ;;
+    esac
+done
 
 cd "$(dirname "$0")/.."
 pyenv=target/pyenv

@@ -44,6 +44,7 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+pub mod container;
 pub mod shared_run;
 pub use shared_run::{shared_run, SharedRun};
 

@@ -32,7 +32,7 @@ macro_rules! deploy_file {
 }
 
 /// Every unit of `deploy/systemd/`.
-const UNITS: [(&str, &str); 11] = [
+const UNITS: [(&str, &str); 12] = [
     deploy_file!("systemd/robotcell.target"),
     deploy_file!("systemd/robotcell-sim.target"),
     deploy_file!("systemd/robotcell-controller.service"),
@@ -44,6 +44,7 @@ const UNITS: [(&str, &str); 11] = [
     deploy_file!("systemd/robotcell-tap.service"),
     deploy_file!("systemd/robotcell-blackbox.service"),
     deploy_file!("systemd/robotcell-bridge.service"),
+    deploy_file!("systemd/robotcell-cleanup.service"),
 ];
 const TMPFILES: (&str, &str) = deploy_file!("systemd/tmpfiles.d/robotcell.conf");
 const SYSUSERS: (&str, &str) = deploy_file!("systemd/sysusers.d/robotcell.conf");
