@@ -55,12 +55,7 @@ fn nspawn_dir() -> PathBuf {
 pub fn base_tree() -> PathBuf {
     let dir = nspawn_dir();
     std::fs::create_dir_all(&dir).unwrap();
-    let lock = std::fs::File::create(dir.join("bookworm.lock")).unwrap();
-    // SAFETY: flock on a file we hold open; released when it closes.
-    assert_eq!(
-        unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_EX) },
-        0
-    );
+    let _lock = crate::shared_run::Lock::take(&dir.join("bookworm.lock"));
     let tree = dir.join("bookworm");
     let done = dir.join("bookworm.done");
     if !done.exists() {

@@ -46,12 +46,12 @@ fn key(scenario: &Path, config: &Path, extra: &[&str]) -> u64 {
 }
 
 /// Holds an exclusive `flock` on a file until dropped (closing the file releases it).
-struct Lock {
+pub(crate) struct Lock {
     _file: std::fs::File,
 }
 
 impl Lock {
-    fn take(path: &Path) -> Lock {
+    pub(crate) fn take(path: &Path) -> Lock {
         let file = std::fs::File::create(path).unwrap();
         // SAFETY: flock on a file descriptor this struct owns.
         let r = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) };

@@ -2,7 +2,7 @@
 //! (iceoryx2's services, and the prefix's node counter, `<prefix><hash>_node.<version>.global_mgmt`,
 //! which iceoryx2 keeps past every node by design) and the simulated clock's segment. It
 //! first sweeps the cell's nodes (which removes what dead ones left) and refuses while any
-//! node lives. robotcell-cleanup.service runs it once robotcell.target has stopped.
+//! node lives. robotcell-cleanup.service runs it before the cell starts and after it stops.
 
 use anyhow::Result;
 use cell_runtime::cli::CellArgs;
@@ -23,10 +23,12 @@ pub fn run(args: CleanupArgs) -> Result<i32> {
     let (_, ipc) = args.cell.load()?;
     let sweep = Liveness::new(&ipc)?.sweep();
     for dead in &sweep.dead {
-        println!(
-            "removed what the dead node {} (pid {}) left",
-            dead.name, dead.pid
-        );
+        let what = if dead.cleaned {
+            "removed what it left"
+        } else {
+            "could not remove what it left"
+        };
+        println!("dead node {} (pid {}): {what}", dead.name, dead.pid);
     }
     if !sweep.alive.is_empty() {
         let alive: Vec<String> = sweep

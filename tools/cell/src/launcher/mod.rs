@@ -494,10 +494,8 @@ pub fn run(args: RunArgs) -> Result<i32> {
         session.wall_elapsed_s(),
     );
     session.stop(&reason);
-    let unfinished = mcap
-        .as_ref()
-        .filter(|_| session.killed_at_stop.iter().any(|n| n == TAP));
-    if let Some(mcap) = unfinished {
+    let unfinished = mcap.is_some() && session.killed_at_stop.iter().any(|n| n == TAP);
+    if let (true, Some(mcap)) = (unfinished, &mcap) {
         session.say(&format!(
             "the tap was killed before it finished {}: the file is unfinished (its finished chunks \
              are readable); raise [launcher] tool_stop_timeout_ms",
@@ -513,7 +511,6 @@ pub fn run(args: RunArgs) -> Result<i32> {
             Err(e) => session.say(&format!("no figure: {e}")),
         }
     }
-    let unfinished = unfinished.is_some();
     let Some(scenario) = scenario else {
         let failed = session.failed() || unfinished;
         session.finish();
