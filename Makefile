@@ -23,7 +23,7 @@ deps:
 # included), so the tests' build finds every crate built and the binaries are the ones
 # `cargo test` would build; built with --bins alone, 131 crates compiled twice.
 build: deps
-	$(CARGO) build --profile $(PROFILE) --workspace --bins --tests
+	$(CARGO) build --profile $(PROFILE) --workspace --bins --tests --examples
 
 build-release: deps
 	$(CARGO) build --release --workspace --bins

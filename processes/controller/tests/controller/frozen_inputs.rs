@@ -10,7 +10,7 @@ use cell_runtime::node::CellNode;
 use shared_types::samples::{HaltReason, Mode};
 use shared_types::streams;
 
-mod isolation;
+use crate::isolation;
 
 #[test]
 fn a_republished_state_whose_source_time_stands_still_goes_stale() {

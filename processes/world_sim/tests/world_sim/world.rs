@@ -2,13 +2,11 @@
 //! it (the hole becomes Tightened), off-axis it collides, and on the bare flank it collides.
 //! Every world/truth it fills passes the wire contract's validation.
 
-mod common;
-
+use crate::common::*;
 use bytemuck::Zeroable;
 use cell_world_sim::contact::{ContactKind, ContactWith};
 use cell_world_sim::robot::JointCommand;
 use cell_world_sim::{WorldEvents, WorldSim};
-use common::*;
 use nalgebra::Vector3;
 use shared_types::robot::{JointVector, Lwr4};
 use shared_types::samples::{contact, HoleState, RobotState, WorldTruth};

@@ -2,14 +2,11 @@
 //! in closed loop (measured q = last command). Debug builds only: the crate's default
 //! `disable_release` feature turns the check off in release.
 
-use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
+use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count};
 use cell_controller::bench::bench_scene;
 use cell_controller::{
     Controller, ControllerParams, StepInput, StepOutput, StepStatus, TaskCommand,
 };
-
-#[global_allocator]
-static ALLOCATOR: AllocDisabler = AllocDisabler;
 
 #[test]
 fn ten_thousand_steps_do_not_allocate() {

@@ -1,10 +1,8 @@
 //! The shipped scenarios load, pass `CheckConfig`, start in a comfortable flank-facing pose,
 //! and every hole of every scenario is reachable with the tool tip on its screw tip.
 
-mod common;
-
+use crate::common::*;
 use cell_world_sim::WorldSim;
-use common::*;
 use nalgebra::Vector3;
 use shared_types::robot::{link_frames, JointLimits, JointVector, Lwr4, ReferencePoint};
 

@@ -8,14 +8,12 @@
 //! (||e|| < 0.2), sigma_min(J) > 0.1 and M of the order of the 1.2 m reach (pose) or 1/Z^2
 //! (features, Z >= 0.3 m), it stays below 1e-3 of the step: that is the per-step check.
 
-mod common;
-
+use crate::common::*;
 use cell_controller::damped::{DampedInverse, DampingParams};
 use cell_controller::joint_limit_cost::joint_limit_gradient;
 use cell_controller::law::{joint_velocity, Gains};
 use cell_controller::screw_approach::{desired_features, screw_approach_task, ScrewApproachParams};
 use cell_controller::task::{pose_task, Task};
-use common::*;
 use proptest::prelude::*;
 use shared_types::robot::{link_frames, JointVector, Lwr4};
 

@@ -1,8 +1,7 @@
 //! The null-space term of eq. 6 with the joint-limit cost of eq. 28, and bounded joint
 //! velocities at the stretched-arm singularity.
 
-mod common;
-
+use crate::common::*;
 use cell_controller::damped::{DampedInverse, DampingParams};
 use cell_controller::joint_limit_cost::{joint_limit_cost, joint_limit_gradient};
 use cell_controller::law::{joint_velocity, null_space_term, Gains};
@@ -10,7 +9,6 @@ use cell_controller::task::pose_task;
 use cell_controller::{
     Controller, ControllerParams, StepInput, StepOutput, StepStatus, TaskCommand,
 };
-use common::*;
 use nalgebra::{Vector3, Vector6};
 use proptest::prelude::*;
 use shared_types::robot::{link_frames, JointVector, Lwr4};

@@ -4,14 +4,12 @@
 //! depths Z >= 0.2 m and |x|, |y| <= 0.5 the features' third derivatives stay below
 //! 6 |X| / Z^4 ~ 2e3, so the error is below 1e-9 at H = 1e-6: the 1e-6 tolerance has margin.
 
-mod common;
-
+use crate::common::*;
 use cell_controller::screw_approach::{
     features, interaction_matrix, screw_approach_task, ScrewApproachParams,
 };
 use cell_controller::se3::{exp, rotation_from_theta_u, theta_u};
 use cell_controller::task::pose_task;
-use common::*;
 use nalgebra::{Matrix6, Rotation3, Vector3, Vector6};
 use proptest::prelude::*;
 use shared_types::robot::{link_frames, JointVector, Pose};

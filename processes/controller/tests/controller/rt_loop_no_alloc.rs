@@ -4,7 +4,7 @@
 //! process, and the outputs are published outside the checked section, as the publishing
 //! thread of `cell-controller` does (iceoryx2 0.10 allocates on every loan).
 
-use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
+use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count};
 use cell_controller::cell::{CellController, TickOutcome};
 use cell_controller::rt_loop::{
     run_tick, InputPorts, LoopStats, OutputPorts, TickContext, TickOutputs,
@@ -15,10 +15,7 @@ use cell_runtime::node::CellNode;
 use shared_types::samples::Mode;
 use shared_types::streams;
 
-#[global_allocator]
-static ALLOCATOR: AllocDisabler = AllocDisabler;
-
-mod isolation;
+use crate::isolation;
 
 #[test]
 fn ten_thousand_rt_ticks_do_not_allocate() {
