@@ -92,6 +92,44 @@ fn the_package_runs_the_cell_under_systemd_in_a_container_in_real_time() {
     let iox = c.sh("stat -c '%A %U %n' /run/robotcell /run/robotcell/iox");
     c.say(&format!("iceoryx2 root: {}", iox.replace('\n', "; ")));
 
+    // What the controller says of its real-time set-up, in its journal and in `cell top`.
+    let setup = c.wait_for(
+        Duration::from_secs(10),
+        "the controller's real-time set-up in its journal",
+        "journalctl --no-pager -o cat -u robotcell-controller | grep 'real-time set-up'",
+        |out| out.lines().next().map(str::to_string),
+    );
+    c.say(&format!("controller: {setup}"));
+    let realtime = c.wait_for(
+        Duration::from_secs(10),
+        "cell top's real-time view",
+        "true",
+        |_| {
+            top(&c)
+                .map(|s| s["controller"]["realtime"].clone())
+                .filter(|r| r.is_object())
+        },
+    );
+    c.say(&format!("cell top: {realtime}"));
+    // With the unit's capabilities and the container's CAP_IPC_LOCK, the whole set-up holds.
+    assert_eq!(realtime["policy"], "SCHED_FIFO", "{setup}");
+    assert_eq!(realtime["memory_locked"], true, "{setup}");
+    let policy = realtime["policy"].as_str().unwrap_or_default();
+    assert!(
+        setup.contains(&format!("{policy} priority {}", realtime["priority"])),
+        "{setup}"
+    );
+    for refused in realtime["refused"].as_array().into_iter().flatten() {
+        assert!(
+            setup.contains(&format!("{} ", refused["step"].as_str().unwrap())),
+            "{setup}"
+        );
+        assert!(
+            !refused["remedy"].as_str().unwrap_or_default().is_empty(),
+            "{refused}"
+        );
+    }
+
     // Re-arm as the cell's user and see a screw touched on the robot side.
     let rearm = c.sh(&format!(
         "runuser -u robotcell -- {CELL} rearm {CELL_ARGS} 2>&1"

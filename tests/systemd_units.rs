@@ -80,6 +80,7 @@ fn the_units_keep_the_safety_contract() {
         "WatchdogSec=",
         "LimitRTPRIO=",
         "LimitMEMLOCK=infinity",
+        "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK",
         "CPUAffinity=",
         "PartOf=robotcell.target",
     ] {

@@ -440,7 +440,7 @@ pub const LATENCY_BUCKETS: usize = 16;
 /// controller/status: what the controller runs and how its loop keeps time, at 1 kHz.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("robotcell.ControllerStatus.v2")]
+#[type_name("robotcell.ControllerStatus.v3")]
 pub struct ControllerStatus {
     /// Common header.
     pub header: SampleHeader,
@@ -483,6 +483,8 @@ pub struct ControllerStatus {
     pub last_refusal: u32,
     /// The robot/state `status` bits of the newest measurement ([`robot_status`]).
     pub robot_status: u32,
+    /// What the control thread's real-time set-up achieved at start.
+    pub rt: RtReport,
 }
 impl_payload!(ControllerStatus);
 
@@ -587,6 +589,154 @@ impl Refusal {
     /// Decodes a wire value.
     pub fn from_wire(value: u32) -> Option<Refusal> {
         Refusal::ALL.get(value as usize).copied()
+    }
+}
+
+/// What a real-time thread's set-up achieved, as the controller reports it in every
+/// controller/status: its scheduling, its locked memory and its CPUs, and in the words of
+/// [`RtRefusal::remedy`] what to change where a step was refused.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Pod, Zeroable, ZeroCopySend)]
+#[type_name("robotcell.RtReport.v1")]
+pub struct RtReport {
+    /// The scheduling policy the thread runs under, as the kernel numbers it
+    /// (`SCHED_OTHER` 0, `SCHED_FIFO` 1, `SCHED_RR` 2).
+    pub policy: u32,
+    /// Its real-time priority (0 under `SCHED_OTHER`).
+    pub priority: i32,
+    /// [`RtRefusal`] of the refused `SCHED_FIFO` request, or 0.
+    pub fifo_refusal: u32,
+    /// 1 when all of the process's memory is locked (mlockall).
+    pub memory_locked: u32,
+    /// [`RtRefusal`] of the refused mlockall, or 0.
+    pub memory_refusal: u32,
+    /// Explicit padding, always 0.
+    pub reserved: u32,
+    /// The CPUs the thread may run on: bit i is CPU i (the first 64).
+    pub cpus: u64,
+}
+
+impl RtReport {
+    /// The kernel's number of `SCHED_FIFO`.
+    pub const SCHED_FIFO: u32 = 1;
+
+    /// The policy's name, as `chrt` prints it.
+    pub fn policy_name(&self) -> String {
+        match self.policy {
+            0 => "SCHED_OTHER".into(),
+            1 => "SCHED_FIFO".into(),
+            2 => "SCHED_RR".into(),
+            3 => "SCHED_BATCH".into(),
+            5 => "SCHED_IDLE".into(),
+            6 => "SCHED_DEADLINE".into(),
+            other => format!("policy #{other}"),
+        }
+    }
+
+    /// The CPU mask as a list, `0-1` or `1,3`.
+    pub fn cpu_list(&self) -> String {
+        let cpus: Vec<u32> = (0..64).filter(|i| self.cpus & (1 << i) != 0).collect();
+        let mut parts: Vec<String> = Vec::new();
+        let mut i = 0;
+        while i < cpus.len() {
+            let mut j = i;
+            while j + 1 < cpus.len() && cpus[j + 1] == cpus[j] + 1 {
+                j += 1;
+            }
+            parts.push(match j - i {
+                0 => cpus[i].to_string(),
+                _ => format!("{}-{}", cpus[i], cpus[j]),
+            });
+            i = j + 1;
+        }
+        parts.join(",")
+    }
+}
+
+/// Why the kernel refused a real-time set-up step, diagnosed from the process's limits,
+/// capabilities and cgroup ([`RtReport`]).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RtRefusal {
+    /// Nothing refused.
+    None = 0,
+    /// `RLIMIT_RTPRIO` is below the priority and the process lacks `CAP_SYS_NICE`.
+    RtprioLimit = 1,
+    /// The kernel has RT group scheduling and the process's cgroup has no real-time budget
+    /// (`cpu.rt_runtime_us` is 0).
+    NoGroupBudget = 2,
+    /// Real-time throttling leaves no runtime at all (`kernel.sched_rt_runtime_us` is 0).
+    NoSystemBudget = 3,
+    /// The priority is outside the policy's range.
+    PriorityOutOfRange = 4,
+    /// `RLIMIT_MEMLOCK` is finite and the process lacks `CAP_IPC_LOCK`.
+    MemlockLimit = 5,
+    /// The process's memory does not fit its cgroup's memory limit.
+    MemoryCgroupLimit = 6,
+    /// mlockall refused with EPERM although `RLIMIT_MEMLOCK` is not 0: a seccomp filter blocks
+    /// it, as systemd-nspawn's does for a container without `CAP_IPC_LOCK`.
+    MemlockBlocked = 7,
+    /// Refused for a reason none of the above explains (the log names the errno).
+    Other = 8,
+}
+
+impl RtRefusal {
+    /// Every refusal, in wire order.
+    pub const ALL: [RtRefusal; 9] = [
+        RtRefusal::None,
+        RtRefusal::RtprioLimit,
+        RtRefusal::NoGroupBudget,
+        RtRefusal::NoSystemBudget,
+        RtRefusal::PriorityOutOfRange,
+        RtRefusal::MemlockLimit,
+        RtRefusal::MemoryCgroupLimit,
+        RtRefusal::MemlockBlocked,
+        RtRefusal::Other,
+    ];
+
+    /// Decodes a wire value.
+    pub fn from_wire(value: u32) -> Option<RtRefusal> {
+        RtRefusal::ALL.get(value as usize).copied()
+    }
+
+    /// What was refused and the setting that fixes it, in an integrator's words.
+    pub fn remedy(self) -> &'static str {
+        match self {
+            RtRefusal::None => "",
+            RtRefusal::RtprioLimit => {
+                "RLIMIT_RTPRIO is below the priority: set LimitRTPRIO= in the unit (or \
+                 `ulimit -r`) to at least the configured rt_priority; where the service manager \
+                 cannot raise the hard limit (in a container it clamps LimitRTPRIO= to it), \
+                 grant the unit AmbientCapabilities=CAP_SYS_NICE"
+            }
+            RtRefusal::NoGroupBudget => {
+                "the process's cgroup has no real-time budget (RT group scheduling, \
+                 cpu.rt_runtime_us = 0): give that cgroup and each parent a budget, parents \
+                 first, or run the unit in a cgroup without the cpu controller"
+            }
+            RtRefusal::NoSystemBudget => {
+                "kernel.sched_rt_runtime_us is 0: set it to 950000 (sysctl), the kernel default"
+            }
+            RtRefusal::PriorityOutOfRange => {
+                "the priority is outside 1-99: set rt_priority in cell.toml between 1 and 98"
+            }
+            RtRefusal::MemlockLimit => {
+                "RLIMIT_MEMLOCK is too small to lock the process: set LimitMEMLOCK=infinity in \
+                 the unit (or `ulimit -l unlimited`); where the service manager cannot raise \
+                 the hard limit (a container), grant AmbientCapabilities=CAP_IPC_LOCK"
+            }
+            RtRefusal::MemoryCgroupLimit => {
+                "the process's memory does not fit its cgroup's memory limit once locked: \
+                 raise MemoryMax= (or the container's memory limit)"
+            }
+            RtRefusal::MemlockBlocked => {
+                "a seccomp filter blocks mlockall, as a container's manager does without \
+                 CAP_IPC_LOCK: give the container CAP_IPC_LOCK (systemd-nspawn \
+                 --capability=CAP_IPC_LOCK, docker --cap-add IPC_LOCK) and the unit \
+                 AmbientCapabilities=CAP_IPC_LOCK"
+            }
+            RtRefusal::Other => "refused for a reason not diagnosed here: the log names the errno",
+        }
     }
 }
 
@@ -766,7 +916,8 @@ mod tests {
         assert_eq!(size_of::<Hole>(), 56);
         assert_eq!(size_of::<ScrewTable>(), 104 + MAX_HOLES * 56);
         assert_eq!(size_of::<SupervisorMode>(), 88);
-        assert_eq!(size_of::<ControllerStatus>(), 304);
+        assert_eq!(size_of::<ControllerStatus>(), 336);
+        assert_eq!(size_of::<RtReport>(), 32);
         assert_eq!(size_of::<TruthHole>(), 32);
         assert_eq!(size_of::<WorldTruth>(), 152 + MAX_HOLES * 32);
         assert_eq!(size_of::<RearmRequest>(), 40);
@@ -803,6 +954,27 @@ mod tests {
             184
         );
         assert_eq!(core::mem::offset_of!(SampleHeader, flags), 24);
+        assert_eq!(core::mem::offset_of!(ControllerStatus, rt), 304);
+    }
+
+    #[test]
+    fn rt_report_names_its_policy_and_cpus() {
+        let mut r = RtReport {
+            policy: RtReport::SCHED_FIFO,
+            cpus: 0b1011_0111,
+            ..RtReport::default()
+        };
+        assert_eq!(r.policy_name(), "SCHED_FIFO");
+        assert_eq!(r.cpu_list(), "0-2,4-5,7");
+        r.cpus = 1 << 63 | 1 << 1;
+        assert_eq!(r.cpu_list(), "1,63");
+        r.cpus = 0;
+        assert_eq!(r.cpu_list(), "");
+        for refusal in RtRefusal::ALL {
+            assert_eq!(RtRefusal::from_wire(refusal as u32), Some(refusal));
+            assert_eq!(refusal.remedy().is_empty(), refusal == RtRefusal::None);
+        }
+        assert_eq!(RtRefusal::from_wire(RtRefusal::ALL.len() as u32), None);
     }
 
     #[test]

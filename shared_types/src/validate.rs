@@ -299,7 +299,30 @@ impl Validate for ControllerStatus {
         check_index("target_hole", self.target_hole, MAX_HOLES)?;
         check_range("task_error", &self.task_error, -f64::MAX, f64::MAX)?;
         check_speeds("q_dot", &self.q_dot)?;
-        check_range("ct_progress", &[self.ct_progress], 0.0, 1.0)
+        check_range("ct_progress", &[self.ct_progress], 0.0, 1.0)?;
+        self.rt.validate()
+    }
+}
+
+impl Validate for RtReport {
+    fn validate(&self) -> Result<(), SampleError> {
+        let known = |code| RtRefusal::from_wire(code).is_some();
+        check_known(
+            "rt.fifo_refusal",
+            self.fifo_refusal,
+            known(self.fifo_refusal),
+        )?;
+        check_known(
+            "rt.memory_refusal",
+            self.memory_refusal,
+            known(self.memory_refusal),
+        )?;
+        check_known(
+            "rt.memory_locked",
+            self.memory_locked,
+            self.memory_locked <= 1,
+        )?;
+        check_exact("rt.reserved", self.reserved.into(), 0)
     }
 }
 

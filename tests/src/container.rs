@@ -122,6 +122,9 @@ impl Container {
                 "--register=no",
                 "--keep-unit",
                 "--console=pipe",
+                // nspawn drops CAP_IPC_LOCK (and filters mlock); the controller's unit
+                // needs it to lock its memory (README, "The real-time host").
+                "--capability=CAP_IPC_LOCK",
                 "-b",
                 "-D",
             ])

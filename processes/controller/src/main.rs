@@ -13,7 +13,7 @@ use cell_runtime::{
     cli::CellArgs,
     clock::{monotonic_ns, Clock, Ticker},
     node::{CellNode, IpcSettings},
-    rt,
+    rt, rt_report,
     signals::Shutdown,
     sim_clock::Rank,
 };
@@ -97,7 +97,7 @@ fn publishing_thread(
         })();
         // The output path is as real-time as the loop, one priority below it.
         if let Err(e) = rt::set_fifo_priority((priority - 1).max(1)) {
-            tracing::warn!("publishing thread: {e}");
+            tracing::warn!("publishing thread: {}", rt_report::fifo_refused(e));
         }
         let (_node, mut ports) = match opened {
             Ok(opened) => {
@@ -196,22 +196,20 @@ fn run(args: Args) -> Result<()> {
     let publisher_thread = publisher.thread().clone();
     let mut out = TickOutputs::default();
     let setup = rt::setup_rt_thread(config.controller.rt_priority, 512 * 1024);
-    for step in [setup.memory, setup.fifo, setup.timer_slack]
-        .into_iter()
-        .filter_map(Result::err)
-    {
-        tracing::warn!("real-time set-up incomplete: {step}");
-    }
     if let Some(cpu) = config.controller.cpu {
         rt::pin_to_cpu(cpu).unwrap_or_else(|e| tracing::warn!("{e}"));
     }
+    // Once at start in the journal, and in every controller/status for `cell top`.
+    let mut stats = LoopStats {
+        rt: rt_report::announce(&setup),
+        ..LoopStats::default()
+    };
     let period_ns = (1e9 / config.controller.rate_hz) as u64;
     let state_budget_ns = config
         .staleness_budget_ns(streams::ROBOT_STATE.spec)
         .unwrap_or(u64::MAX);
     let mut clock = Clock::join(args.cell.clock(), &ipc, "controller", Rank::Controller, &[])?;
     let simulated = clock.is_sim();
-    let mut stats = LoopStats::default();
     let mut ticker = Ticker::new(period_ns);
     let mut stop_by: Option<u64> = None;
     cell_runtime::notify::ready();

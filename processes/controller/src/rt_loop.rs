@@ -2,7 +2,7 @@
 //! hand the command and status to the publishing thread.
 //!
 //! iceoryx2 0.10 allocates a small reference count on every loan (`Publisher::loan_uninit`,
-//! found by `tests/rt_loop_no_alloc.rs`), so the RT thread never publishes itself: it writes
+//! found by `tests/controller/rt_loop_no_alloc.rs`), so the RT thread never publishes itself: it writes
 //! into a wait-free triple buffer and unparks the publishing thread, which owns the output
 //! ports. Reading (`Latest::poll`) does not allocate and stays on the RT thread. Nothing on the
 //! RT side allocates, locks, logs or blocks.
@@ -12,8 +12,8 @@ use cell_runtime::clock::Tick;
 use cell_runtime::ports::{Freshness, Latest, PublishError, Publisher};
 use cell_runtime::rt::LatencyHistogram;
 use shared_types::samples::{
-    ControllerStatus, KinectSkeleton, Payload, RearmRequest, RobotCommand, RobotState, ScrewTable,
-    SupervisorMode,
+    ControllerStatus, KinectSkeleton, Payload, RearmRequest, RobotCommand, RobotState, RtReport,
+    ScrewTable, SupervisorMode,
 };
 
 /// The controller's input ports, every one opened before the loop starts.
@@ -90,6 +90,8 @@ pub struct LoopStats {
     pub compute_ns: u64,
     /// Worst compute time [ns].
     pub compute_ns_max: u64,
+    /// What the loop thread's real-time set-up achieved.
+    pub rt: RtReport,
 }
 
 impl LoopStats {
@@ -209,6 +211,7 @@ pub fn run_tick(
         status.compute_ns = stats.compute_ns;
         status.compute_ns_max = stats.compute_ns_max;
         status.wakeup_ns_max = stats.wakeup.max_ns;
+        status.rt = stats.rt;
     }
     outcome
 }

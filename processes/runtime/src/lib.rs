@@ -6,6 +6,7 @@
 //! - [`config`]: TOML files into typed, checked structs, with errors that name file and key;
 //! - [`hosts`]: one cell config split across hosts, each with its own `[bridge]`;
 //! - [`rt`]: mlockall, SCHED_FIFO, pre-faulting, an absolute-deadline periodic timer;
+//! - [`rt_report`]: what that set-up achieved, and why the kernel refused a step;
 //! - [`clock`], [`sim_clock`]: the time base, CLOCK_MONOTONIC or world_sim's simulated clock;
 //! - [`signals`], [`notify`]: SIGINT/SIGTERM, sd_notify.
 //!
@@ -37,5 +38,6 @@ pub mod notify;
 pub mod ports;
 pub mod rate_limit;
 pub mod rt;
+pub mod rt_report;
 pub mod signals;
 pub mod sim_clock;

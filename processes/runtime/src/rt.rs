@@ -10,13 +10,11 @@ use shared_types::samples::LATENCY_BUCKETS;
 /// A set-up step that failed; the process may run on without it, but must say so.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum RtSetupError {
-    /// mlockall failed (errno); raise `LimitMEMLOCK` (systemd) or `ulimit -l`.
-    #[error("mlockall failed (errno {0}): raise LimitMEMLOCK / ulimit -l")]
+    /// mlockall failed (errno); [`crate::rt_report`] says why and what fixes it.
+    #[error("mlockall failed (errno {0})")]
     LockMemory(i32),
-    /// SCHED_FIFO was refused (errno); needs CAP_SYS_NICE or `LimitRTPRIO`.
-    #[error(
-        "SCHED_FIFO priority {priority} refused (errno {errno}): grant LimitRTPRIO or CAP_SYS_NICE"
-    )]
+    /// SCHED_FIFO was refused (errno); [`crate::rt_report`] says why and what fixes it.
+    #[error("SCHED_FIFO priority {priority} refused (errno {errno})")]
     Fifo {
         /// The priority asked for.
         priority: i32,
@@ -112,7 +110,7 @@ pub fn prefault_stack(bytes: usize) {
     touch(bytes);
 }
 
-/// What [`setup_rt_thread`] achieved; the caller logs the failures as warnings.
+/// What [`setup_rt_thread`] achieved; [`crate::rt_report::announce`] logs it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RtSetup {
     /// mlockall result.

@@ -50,12 +50,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         .context("opening robot/command")?;
     let shutdown = Shutdown::install().context("installing signal handlers")?;
     let setup = rt::setup_rt_thread(cell.controller.rt_priority, 256 * 1024);
-    for refused in [setup.memory, setup.fifo, setup.timer_slack]
-        .into_iter()
-        .filter_map(Result::err)
-    {
-        warn!("real-time set-up: {refused}; running without it");
-    }
+    cell_runtime::rt_report::announce(&setup);
     let truth_every =
         (streams::ROBOT_STATE.spec.rate_hz / streams::WORLD_TRUTH.spec.rate_hz).round() as u64;
     let period_ns = streams::ROBOT_STATE.spec.period_ns();

@@ -269,10 +269,25 @@ pub const SUPERVISOR_MODE: Layout = Layout {
     ],
 };
 
+/// `RtReport`, the controller's real-time set-up in `ControllerStatus`.
+pub const RT_REPORT: Layout = Layout {
+    type_name: "robotcell.RtReport.v1",
+    size: 32,
+    fields: &[
+        field("policy", 0, U32, &[]),
+        field("priority", 4, I32, &[]),
+        field("fifo_refusal", 8, U32, &[]),
+        field("memory_locked", 12, U32, &[]),
+        field("memory_refusal", 16, U32, &[]),
+        field("reserved", 20, U32, &[]),
+        field("cpus", 24, U64, &[]),
+    ],
+};
+
 /// `ControllerStatus`.
 pub const CONTROLLER_STATUS: Layout = Layout {
-    type_name: "robotcell.ControllerStatus.v2",
-    size: 304,
+    type_name: "robotcell.ControllerStatus.v3",
+    size: 336,
     fields: &[
         HEADER,
         field("mode", 32, U32, &[]),
@@ -294,6 +309,7 @@ pub const CONTROLLER_STATUS: Layout = Layout {
         field("refused_targets", 288, U64, &[]),
         field("last_refusal", 296, U32, &[]),
         field("robot_status", 300, U32, &[]),
+        field("rt", 304, Struct(&RT_REPORT), &[]),
     ],
 };
 
@@ -464,7 +480,21 @@ mod tests {
                 refused_replayed,
                 refused_targets,
                 last_refusal,
-                robot_status
+                robot_status,
+                rt
+            ]
+        );
+        check_layout!(
+            RT_REPORT,
+            RtReport,
+            [
+                policy,
+                priority,
+                fifo_refusal,
+                memory_locked,
+                memory_refusal,
+                reserved,
+                cpus
             ]
         );
         check_layout!(REARM_REQUEST, RearmRequest, [header, requester_pid, clears]);

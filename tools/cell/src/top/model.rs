@@ -3,6 +3,7 @@
 //! alive). Nothing here touches shared memory, so all of it is unit-tested.
 
 use serde::Serialize;
+use shared_types::samples::{RtRefusal, RtReport};
 use std::collections::VecDeque;
 
 /// How the newest sample's age stands against its stream's staleness budget.
@@ -160,6 +161,62 @@ pub struct ControllerView {
     pub refused_rearms: u64,
     /// What it refused last.
     pub last_refusal: String,
+    /// Its control thread's real-time set-up.
+    pub realtime: RealtimeView,
+}
+
+/// The control thread's real-time set-up, from controller/status.
+#[derive(Debug, Clone, Serialize)]
+pub struct RealtimeView {
+    /// Scheduling policy, as `chrt` names it.
+    pub policy: String,
+    /// Real-time priority (0 under SCHED_OTHER).
+    pub priority: i32,
+    /// Whether all of its memory is locked.
+    pub memory_locked: bool,
+    /// The CPUs it may run on, `0-1` or `1`.
+    pub cpus: String,
+    /// Each refused step, why, and the setting that fixes it.
+    pub refused: Vec<RtRefusalView>,
+}
+
+/// A real-time set-up step the kernel refused.
+#[derive(Debug, Clone, Serialize)]
+pub struct RtRefusalView {
+    /// `SCHED_FIFO` or `mlockall`.
+    pub step: &'static str,
+    /// The diagnosis.
+    pub reason: String,
+    /// What to change, in an integrator's words.
+    pub remedy: &'static str,
+}
+
+impl RealtimeView {
+    /// The view of a controller's [`RtReport`].
+    pub fn of(rt: &RtReport) -> RealtimeView {
+        let refused = [
+            ("SCHED_FIFO", rt.fifo_refusal),
+            ("mlockall", rt.memory_refusal),
+        ]
+        .into_iter()
+        .filter(|&(_, code)| code != 0)
+        .map(|(step, code)| {
+            let refusal = RtRefusal::from_wire(code).unwrap_or(RtRefusal::Other);
+            RtRefusalView {
+                step,
+                reason: format!("{refusal:?}"),
+                remedy: refusal.remedy(),
+            }
+        })
+        .collect();
+        RealtimeView {
+            policy: rt.policy_name(),
+            priority: rt.priority,
+            memory_locked: rt.memory_locked == 1,
+            cpus: rt.cpu_list(),
+            refused,
+        }
+    }
 }
 
 /// The supervisor's last decision, from supervisor/mode.

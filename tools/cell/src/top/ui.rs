@@ -40,7 +40,7 @@ pub fn draw(frame: &mut Frame, snap: &Snapshot, ui: &UiState) {
     let [header, streams, middle, bottom, footer] = Layout::vertical([
         Constraint::Length(1),
         Constraint::Length(snap.streams.len().max(1) as u16 + 3),
-        Constraint::Length(9),
+        Constraint::Length(10),
         Constraint::Min(6),
         Constraint::Length(2),
     ])
@@ -74,7 +74,7 @@ pub fn draw(frame: &mut Frame, snap: &Snapshot, ui: &UiState) {
 
 /// The screen as text, [`MIN_WIDTH`] wide and as tall as the layout needs: `--once`'s output.
 pub fn as_text(snap: &Snapshot, ui: &UiState) -> std::io::Result<String> {
-    let height = MIN_HEIGHT.max(snap.streams.len() as u16 + snap.processes.len() as u16 + 24);
+    let height = MIN_HEIGHT.max(snap.streams.len() as u16 + snap.processes.len() as u16 + 25);
     let mut terminal =
         ratatui::Terminal::new(ratatui::backend::TestBackend::new(MIN_WIDTH, height))?;
     terminal.draw(|f| draw(f, snap, ui))?;
@@ -254,6 +254,32 @@ fn histogram_labels(buckets: usize) -> String {
         .collect()
 }
 
+/// The control thread's scheduling, locked memory and CPUs, green; where the kernel refused a
+/// step, yellow, with a second line naming each refusal (`--json` carries the remedies).
+fn realtime_lines(rt: &RealtimeView) -> Vec<Line<'static>> {
+    let memory = if rt.memory_locked {
+        "locked"
+    } else {
+        "not locked"
+    };
+    let summary = format!(
+        "real time: {} {}, memory {memory}, CPUs {}",
+        rt.policy, rt.priority, rt.cpus
+    );
+    if rt.refused.is_empty() {
+        return vec![Line::from(summary).green()];
+    }
+    let refused: Vec<String> = rt
+        .refused
+        .iter()
+        .map(|r| format!("{} ({})", r.step, r.reason))
+        .collect();
+    vec![
+        Line::from(summary).yellow(),
+        Line::from(format!("refused: {}", refused.join(", "))).yellow(),
+    ]
+}
+
 fn draw_controller(frame: &mut Frame, snap: &Snapshot, area: Rect) {
     let block = Block::bordered().title(" controller (controller/status) ");
     let Some(c) = &snap.controller else {
@@ -278,7 +304,7 @@ fn draw_controller(frame: &mut Frame, snap: &Snapshot, area: Rect) {
         Some(p99) if 2.0 * p99 > c.period_us => Style::new().yellow(),
         _ => Style::new(),
     };
-    let lines = vec![
+    let mut lines = vec![
         Line::from(vec![
             Span::from(format!("mode {}", c.mode)).bold(),
             Span::from(format!("{target}   ")),
@@ -306,6 +332,7 @@ fn draw_controller(frame: &mut Frame, snap: &Snapshot, area: Rect) {
             c.refused_rearms, c.last_refusal
         )),
     ];
+    lines.extend(realtime_lines(&c.realtime));
     frame.render_widget(Paragraph::new(lines).block(block), area);
 }
 
@@ -430,6 +457,13 @@ mod tests {
             period_us: 1000.0,
             refused_rearms: 0,
             last_refusal: "None".into(),
+            realtime: RealtimeView::of(&shared_types::samples::RtReport {
+                policy: shared_types::samples::RtReport::SCHED_FIFO,
+                priority: 50,
+                memory_locked: 1,
+                cpus: 0b10,
+                ..Default::default()
+            }),
         });
         snap.supervisor = Some(SupervisorView {
             mode: "HA".into(),
@@ -522,6 +556,30 @@ mod tests {
             .any(|l| l.contains("DEAD") || l.contains("LATCHED")));
         assert_eq!(colour_of(&t, "no halt latched"), Color::Green);
         assert!(line_with(&screen, "r re-arm is off").contains("--allow-rearm"));
+        assert!(line_with(&screen, "real time:").contains("SCHED_FIFO 50, memory locked, CPUs 1"));
+        assert!(!screen.iter().any(|l| l.contains("refused: ")));
+        assert_eq!(colour_of(&t, "real time:"), Color::Green);
+    }
+
+    #[test]
+    fn a_refused_real_time_set_up_is_named_in_yellow() {
+        let mut snap = healthy();
+        snap.controller.as_mut().unwrap().realtime =
+            RealtimeView::of(&shared_types::samples::RtReport {
+                fifo_refusal: shared_types::samples::RtRefusal::NoGroupBudget as u32,
+                cpus: 0b11,
+                ..Default::default()
+            });
+        let t = render(&snap, &UiState::default(), MIN_WIDTH, MIN_HEIGHT);
+        let screen = lines(&t);
+        let summary = line_with(&screen, "real time:");
+        assert!(
+            summary.contains("SCHED_OTHER 0, memory not locked, CPUs 0-1"),
+            "{summary}"
+        );
+        let refused = line_with(&screen, "refused: SCHED_FIFO");
+        assert!(refused.contains("SCHED_FIFO (NoGroupBudget)"), "{refused}");
+        assert_eq!(colour_of(&t, "real time:"), Color::Yellow);
     }
 
     #[test]

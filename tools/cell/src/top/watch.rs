@@ -292,6 +292,7 @@ impl CellWatch {
             refused_rearms: s.refused_rearms,
             last_refusal: Refusal::from_wire(s.last_refusal)
                 .map_or_else(|| format!("#{}", s.last_refusal), |r| format!("{r:?}")),
+            realtime: RealtimeView::of(&s.rt),
         }
     }
 
