@@ -181,12 +181,30 @@ impl Tmux {
 }
 
 impl Drop for Tmux {
+    /// Kills the server and waits until it is gone: `kill-server` returns before the server
+    /// (and the `cell top` in its pane) have exited.
     fn drop(&mut self) {
+        let server = Command::new("tmux")
+            .arg("-S")
+            .arg(&self.socket)
+            .args(["display-message", "-p", "#{pid}"])
+            .output()
+            .ok()
+            .and_then(|o| {
+                String::from_utf8_lossy(&o.stdout)
+                    .trim()
+                    .parse::<i32>()
+                    .ok()
+            });
         let _ = Command::new("tmux")
             .arg("-S")
             .arg(&self.socket)
             .arg("kill-server")
             .output();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while server.is_some_and(cell_integration::is_running) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
 }
 

@@ -220,12 +220,27 @@ impl Proc {
     }
 }
 
+/// How long a child still running at drop gets to stop after SIGTERM: the launcher stops its
+/// own children in turn, a tool within `[launcher] tool_stop_timeout_ms` (30 s).
+const STOP_GRACE: Duration = Duration::from_secs(40);
+
 impl Drop for Proc {
+    /// SIGTERM first, so a launcher stops and reaps its children (SIGKILL would leave them to
+    /// outlive the test); SIGKILL only if it has not exited within [`STOP_GRACE`].
     fn drop(&mut self) {
-        if let Some(mut child) = self.child.take() {
-            let _ = child.kill();
-            let _ = child.wait();
+        let Some(mut child) = self.child.take() else {
+            return;
+        };
+        if let Ok(None) = child.try_wait() {
+            // SAFETY: signalling our own, not yet reaped, child by its pid.
+            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            let deadline = Instant::now() + STOP_GRACE;
+            while matches!(child.try_wait(), Ok(None)) && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(10));
+            }
         }
+        let _ = child.kill();
+        let _ = child.wait();
     }
 }
 
