@@ -65,6 +65,33 @@ pub trait Payload: Pod + ZeroCopySend + crate::validate::Validate + core::fmt::D
     fn header_mut(&mut self) -> &mut SampleHeader;
 }
 
+/// A `#[repr(u32)]` enum carried on the wire, with `ALL` (every value, in declaration order)
+/// and `from_wire` written once: each variant names its wire value.
+macro_rules! wire_enum {
+    (
+        $(#[$meta:meta])*
+        pub enum $name:ident {
+            $( $(#[$variant_meta:meta])* $variant:ident = $value:literal, )+
+        }
+    ) => {
+        $(#[$meta])*
+        #[repr(u32)]
+        pub enum $name {
+            $( $(#[$variant_meta])* $variant = $value, )+
+        }
+
+        impl $name {
+            /// Every value, in declaration order.
+            pub const ALL: [$name; [$(stringify!($variant)),+].len()] = [$($name::$variant),+];
+
+            /// Decodes a wire value.
+            pub fn from_wire(value: u32) -> Option<$name> {
+                $name::ALL.into_iter().find(|v| *v as u32 == value)
+            }
+        }
+    };
+}
+
 macro_rules! impl_payload {
     ($t:ty) => {
         impl Payload for $t {
@@ -110,32 +137,22 @@ pub struct RobotState {
 }
 impl_payload!(RobotState);
 
-/// Modes of the paper (Fig. 2), carried by commands, modes and status.
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Mode {
-    /// Halting, eq. 8: q_dot = 0, waiting for perception.
-    Halt = 0,
-    /// Hand approaching (HA), eqs. 9-15.
-    HandApproach = 1,
-    /// Screw approaching (SA), eqs. 16-23.
-    ScrewApproach = 2,
-    /// Collaborative tightening (CT), eqs. 24-27.
-    CollaborativeTightening = 3,
+wire_enum! {
+    /// Modes of the paper (Fig. 2), carried by commands, modes and status.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub enum Mode {
+        /// Halting, eq. 8: q_dot = 0, waiting for perception.
+        Halt = 0,
+        /// Hand approaching (HA), eqs. 9-15.
+        HandApproach = 1,
+        /// Screw approaching (SA), eqs. 16-23.
+        ScrewApproach = 2,
+        /// Collaborative tightening (CT), eqs. 24-27.
+        CollaborativeTightening = 3,
+    }
 }
 
 impl Mode {
-    /// Every mode, in wire order.
-    pub const ALL: [Mode; 4] = [
-        Mode::Halt,
-        Mode::HandApproach,
-        Mode::ScrewApproach,
-        Mode::CollaborativeTightening,
-    ];
-    /// Decodes a wire value.
-    pub fn from_wire(value: u32) -> Option<Mode> {
-        Mode::ALL.get(value as usize).copied()
-    }
     /// The paper's abbreviation.
     pub fn short_name(self) -> &'static str {
         match self {
@@ -245,26 +262,18 @@ pub struct KinectSkeleton {
 }
 impl_payload!(KinectSkeleton);
 
-/// States of a hole, in [`Hole::state`] and [`TruthHole::state`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum HoleState {
-    /// No screw yet.
-    Empty = 0,
-    /// A screw was inserted and not yet tightened.
-    Inserted = 1,
-    /// The screw was touched or tightened; never a target again.
-    Tightened = 2,
-    /// The tool hides the hole in the image.
-    Occluded = 3,
-}
-
-impl HoleState {
-    /// Decodes a wire value.
-    pub fn from_wire(value: u32) -> Option<HoleState> {
-        [Self::Empty, Self::Inserted, Self::Tightened, Self::Occluded]
-            .get(value as usize)
-            .copied()
+wire_enum! {
+    /// States of a hole, in [`Hole::state`] and [`TruthHole::state`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum HoleState {
+        /// No screw yet.
+        Empty = 0,
+        /// A screw was inserted and not yet tightened.
+        Inserted = 1,
+        /// The screw was touched or tightened; never a target again.
+        Tightened = 2,
+        /// The tool hides the hole in the image.
+        Occluded = 3,
     }
 }
 
@@ -305,43 +314,23 @@ pub struct ScrewTable {
 }
 impl_payload!(ScrewTable);
 
-/// Why the supervisor is in its mode, in [`SupervisorMode::reason`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[allow(missing_docs)]
-pub enum TransitionReason {
-    Startup = 0,
-    HandSeen = 1,
-    HandLost = 2,
-    ScrewSeen = 3,
-    ScrewLost = 4,
-    ScrewReached = 5,
-    TighteningDone = 6,
-    ControllerHalted = 7,
-    /// HA towards a place the operator worked at that the camera has not looked at since.
-    LookOver = 8,
-    /// A look-over ended: the camera saw the place, or gave up on it.
-    LookedOver = 9,
-}
-
-impl TransitionReason {
-    /// Decodes a wire value.
-    pub fn from_wire(value: u32) -> Option<TransitionReason> {
-        use TransitionReason::*;
-        [
-            Startup,
-            HandSeen,
-            HandLost,
-            ScrewSeen,
-            ScrewLost,
-            ScrewReached,
-            TighteningDone,
-            ControllerHalted,
-            LookOver,
-            LookedOver,
-        ]
-        .get(value as usize)
-        .copied()
+wire_enum! {
+    /// Why the supervisor is in its mode, in [`SupervisorMode::reason`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    #[allow(missing_docs)]
+    pub enum TransitionReason {
+        Startup = 0,
+        HandSeen = 1,
+        HandLost = 2,
+        ScrewSeen = 3,
+        ScrewLost = 4,
+        ScrewReached = 5,
+        TighteningDone = 6,
+        ControllerHalted = 7,
+        /// HA towards a place the operator worked at that the camera has not looked at since.
+        LookOver = 8,
+        /// A look-over ended: the camera saw the place, or gave up on it.
+        LookedOver = 9,
     }
 }
 
@@ -370,66 +359,40 @@ pub struct SupervisorMode {
 }
 impl_payload!(SupervisorMode);
 
-/// Why the controller latched a fault halt, in [`ControllerStatus::halt_reason`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[allow(missing_docs)]
-pub enum HaltReason {
-    None = 0,
-    RobotStateStale = 1,
-    SupervisorSilent = 2,
-    VisionStale = 3,
-    KinectStale = 4,
-    InvalidInput = 5,
-    LimitViolation = 6,
-    OtgError = 7,
-    Terminated = 8,
-    RobotLinkLost = 9,
-    /// Started (or restarted) and waiting for an operator's re-arm: a process that starts
-    /// never starts motion by itself.
-    AwaitingRearm = 10,
-    /// Real time only: the controller itself woke later than the robot/state budget (a
-    /// machine pause), so its inputs and its last command are that old. Not a fault of the
-    /// robot link, and never seen on simulated time, where nobody can be late.
-    Overrun = 11,
-    /// The measured state is further from the last command than a robot that follows it can
-    /// be (its velocity limit times the state budget and its lag): stuck, or not ours.
-    TrackingError = 12,
-    /// The robot side reported a fault of its own: it clamped a command that broke a limit,
-    /// or it stopped by itself (robot/state `status`, [`robot_status`]).
-    RobotFault = 13,
-    /// A critical input carried [`header_flags::REPLAYED`]: recorded data in a cell that was
-    /// not started for replay.
-    ReplayedInput = 14,
-    /// A robot/state, supervisor/mode, vision/screws or kinect/skeleton publisher restarted
-    /// (a new one after the old went quiet): a new source is never adopted without a re-arm.
-    PublisherRestarted = 15,
-}
-
-impl HaltReason {
-    /// Decodes a wire value.
-    pub fn from_wire(value: u32) -> Option<HaltReason> {
-        use HaltReason::*;
-        [
-            None,
-            RobotStateStale,
-            SupervisorSilent,
-            VisionStale,
-            KinectStale,
-            InvalidInput,
-            LimitViolation,
-            OtgError,
-            Terminated,
-            RobotLinkLost,
-            AwaitingRearm,
-            Overrun,
-            TrackingError,
-            RobotFault,
-            ReplayedInput,
-            PublisherRestarted,
-        ]
-        .get(value as usize)
-        .copied()
+wire_enum! {
+    /// Why the controller latched a fault halt, in [`ControllerStatus::halt_reason`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    #[allow(missing_docs)]
+    pub enum HaltReason {
+        None = 0,
+        RobotStateStale = 1,
+        SupervisorSilent = 2,
+        VisionStale = 3,
+        KinectStale = 4,
+        InvalidInput = 5,
+        LimitViolation = 6,
+        OtgError = 7,
+        Terminated = 8,
+        RobotLinkLost = 9,
+        /// Started (or restarted) and waiting for an operator's re-arm: a process that starts
+        /// never starts motion by itself.
+        AwaitingRearm = 10,
+        /// Real time only: the controller itself woke later than the robot/state budget (a
+        /// machine pause), so its inputs and its last command are that old. Not a fault of the
+        /// robot link, and never seen on simulated time, where nobody can be late.
+        Overrun = 11,
+        /// The measured state is further from the last command than a robot that follows it can
+        /// be (its velocity limit times the state budget and its lag): stuck, or not ours.
+        TrackingError = 12,
+        /// The robot side reported a fault of its own: it clamped a command that broke a limit,
+        /// or it stopped by itself (robot/state `status`, [`robot_status`]).
+        RobotFault = 13,
+        /// A critical input carried [`header_flags::REPLAYED`]: recorded data in a cell that was
+        /// not started for replay.
+        ReplayedInput = 14,
+        /// A robot/state, supervisor/mode, vision/screws or kinect/skeleton publisher restarted
+        /// (a new one after the old went quiet): a new source is never adopted without a re-arm.
+        PublisherRestarted = 15,
     }
 }
 
@@ -545,50 +508,31 @@ pub fn halt_reason_name(wire: u32) -> String {
     HaltReason::from_wire(wire).map_or("?".into(), |r| format!("{r:?}"))
 }
 
-/// Why the controller refused something it was given (controller/status `last_refusal`).
-/// A refusal never moves the arm: a refused re-arm keeps the latch, a refused target halts.
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Refusal {
-    /// Nothing refused yet.
-    None = 0,
-    /// A re-arm while an input was unhealthy.
-    RearmInputUnhealthy = 1,
-    /// A re-arm before the arm came to rest.
-    RearmMoving = 2,
-    /// A re-arm older than its age budget (delayed or recorded).
-    RearmOld = 3,
-    /// A re-arm naming another halt reason than the latched one.
-    RearmOtherLatch = 4,
-    /// A sample flagged [`header_flags::REPLAYED`] on a critical input.
-    ReplayedSample = 5,
-    /// An SA target off the flank plane by more than the calibration tolerance.
-    TargetOffFlank = 6,
-    /// An SA target outside the arm's reachable workspace.
-    TargetOutOfReach = 7,
-    /// An SA target whose row does not hold an untightened screw.
-    TargetNotAScrew = 8,
-    /// CT asked for without the controller's own converged SA on that hole.
-    TighteningWithoutApproach = 9,
-}
-
-impl Refusal {
-    /// Every refusal, in wire order.
-    pub const ALL: [Refusal; 10] = [
-        Refusal::None,
-        Refusal::RearmInputUnhealthy,
-        Refusal::RearmMoving,
-        Refusal::RearmOld,
-        Refusal::RearmOtherLatch,
-        Refusal::ReplayedSample,
-        Refusal::TargetOffFlank,
-        Refusal::TargetOutOfReach,
-        Refusal::TargetNotAScrew,
-        Refusal::TighteningWithoutApproach,
-    ];
-    /// Decodes a wire value.
-    pub fn from_wire(value: u32) -> Option<Refusal> {
-        Refusal::ALL.get(value as usize).copied()
+wire_enum! {
+    /// Why the controller refused something it was given (controller/status `last_refusal`).
+    /// A refusal never moves the arm: a refused re-arm keeps the latch, a refused target halts.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub enum Refusal {
+        /// Nothing refused yet.
+        None = 0,
+        /// A re-arm while an input was unhealthy.
+        RearmInputUnhealthy = 1,
+        /// A re-arm before the arm came to rest.
+        RearmMoving = 2,
+        /// A re-arm older than its age budget (delayed or recorded).
+        RearmOld = 3,
+        /// A re-arm naming another halt reason than the latched one.
+        RearmOtherLatch = 4,
+        /// A sample flagged [`header_flags::REPLAYED`] on a critical input.
+        ReplayedSample = 5,
+        /// An SA target off the flank plane by more than the calibration tolerance.
+        TargetOffFlank = 6,
+        /// An SA target outside the arm's reachable workspace.
+        TargetOutOfReach = 7,
+        /// An SA target whose row does not hold an untightened screw.
+        TargetNotAScrew = 8,
+        /// CT asked for without the controller's own converged SA on that hole.
+        TighteningWithoutApproach = 9,
     }
 }
 
@@ -653,52 +597,35 @@ impl RtReport {
     }
 }
 
-/// Why the kernel refused a real-time set-up step, diagnosed from the process's limits,
-/// capabilities and cgroup ([`RtReport`]).
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum RtRefusal {
-    /// Nothing refused.
-    None = 0,
-    /// `RLIMIT_RTPRIO` is below the priority and the process lacks `CAP_SYS_NICE`.
-    RtprioLimit = 1,
-    /// The kernel has RT group scheduling and the process's cgroup has no real-time budget
-    /// (`cpu.rt_runtime_us` is 0).
-    NoGroupBudget = 2,
-    /// Real-time throttling leaves no runtime at all (`kernel.sched_rt_runtime_us` is 0).
-    NoSystemBudget = 3,
-    /// The priority is outside the policy's range.
-    PriorityOutOfRange = 4,
-    /// `RLIMIT_MEMLOCK` is finite and the process lacks `CAP_IPC_LOCK`.
-    MemlockLimit = 5,
-    /// The process's memory does not fit its cgroup's memory limit.
-    MemoryCgroupLimit = 6,
-    /// mlockall refused with EPERM although `RLIMIT_MEMLOCK` is not 0: a seccomp filter blocks
-    /// it, as systemd-nspawn's does for a container without `CAP_IPC_LOCK`.
-    MemlockBlocked = 7,
-    /// Refused for a reason none of the above explains (the log names the errno).
-    Other = 8,
+wire_enum! {
+    /// Why the kernel refused a real-time set-up step, diagnosed from the process's limits,
+    /// capabilities and cgroup ([`RtReport`]).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub enum RtRefusal {
+        /// Nothing refused.
+        None = 0,
+        /// `RLIMIT_RTPRIO` is below the priority and the process lacks `CAP_SYS_NICE`.
+        RtprioLimit = 1,
+        /// The kernel has RT group scheduling and the process's cgroup has no real-time budget
+        /// (`cpu.rt_runtime_us` is 0).
+        NoGroupBudget = 2,
+        /// Real-time throttling leaves no runtime at all (`kernel.sched_rt_runtime_us` is 0).
+        NoSystemBudget = 3,
+        /// The priority is outside the policy's range.
+        PriorityOutOfRange = 4,
+        /// `RLIMIT_MEMLOCK` is finite and the process lacks `CAP_IPC_LOCK`.
+        MemlockLimit = 5,
+        /// The process's memory does not fit its cgroup's memory limit.
+        MemoryCgroupLimit = 6,
+        /// mlockall refused with EPERM although `RLIMIT_MEMLOCK` is not 0: a seccomp filter blocks
+        /// it, as systemd-nspawn's does for a container without `CAP_IPC_LOCK`.
+        MemlockBlocked = 7,
+        /// Refused for a reason none of the above explains (the log names the errno).
+        Other = 8,
+    }
 }
 
 impl RtRefusal {
-    /// Every refusal, in wire order.
-    pub const ALL: [RtRefusal; 9] = [
-        RtRefusal::None,
-        RtRefusal::RtprioLimit,
-        RtRefusal::NoGroupBudget,
-        RtRefusal::NoSystemBudget,
-        RtRefusal::PriorityOutOfRange,
-        RtRefusal::MemlockLimit,
-        RtRefusal::MemoryCgroupLimit,
-        RtRefusal::MemlockBlocked,
-        RtRefusal::Other,
-    ];
-
-    /// Decodes a wire value.
-    pub fn from_wire(value: u32) -> Option<RtRefusal> {
-        RtRefusal::ALL.get(value as usize).copied()
-    }
-
     /// What was refused and the setting that fixes it, in an integrator's words.
     pub fn remedy(self) -> &'static str {
         match self {
@@ -955,6 +882,32 @@ mod tests {
         );
         assert_eq!(core::mem::offset_of!(SampleHeader, flags), 24);
         assert_eq!(core::mem::offset_of!(ControllerStatus, rt), 304);
+    }
+
+    #[test]
+    fn every_wire_enum_decodes_what_it_encodes_and_nothing_else() {
+        fn check<T: Copy + PartialEq + core::fmt::Debug>(
+            all: &[T],
+            wire: fn(T) -> u32,
+            from: fn(u32) -> Option<T>,
+        ) {
+            for &v in all {
+                assert_eq!(from(wire(v)), Some(v));
+            }
+            let past = all.iter().map(|&v| wire(v)).max().unwrap() + 1;
+            assert_eq!(from(past), None);
+        }
+        check(&Mode::ALL, |v| v as u32, Mode::from_wire);
+        check(&HoleState::ALL, |v| v as u32, HoleState::from_wire);
+        check(
+            &TransitionReason::ALL,
+            |v| v as u32,
+            TransitionReason::from_wire,
+        );
+        check(&HaltReason::ALL, |v| v as u32, HaltReason::from_wire);
+        check(&Refusal::ALL, |v| v as u32, Refusal::from_wire);
+        check(&RtRefusal::ALL, |v| v as u32, RtRefusal::from_wire);
+        assert_eq!(HaltReason::ALL.len(), 16);
     }
 
     #[test]
