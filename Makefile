@@ -19,9 +19,10 @@ RELEASE := target/release
 deps:
 	@./tools/install-deps.sh
 
-# Binaries and test targets in one invocation: one feature resolution (dev-dependencies
-# included), so the tests' build finds every crate built and the binaries are the ones
-# `cargo test` would build; built with --bins alone, 131 crates compiled twice.
+# Binaries, test targets and examples in one invocation: one feature resolution
+# (dev-dependencies included), so the test run finds everything built, examples included
+# (`cargo test` compiles them), and the binaries are the ones `cargo test` would build; built
+# with --bins alone, 131 crates compiled twice.
 build: deps
 	$(CARGO) build --profile $(PROFILE) --workspace --bins --tests --examples
 
