@@ -264,17 +264,7 @@ impl Drop for Container {
     fn drop(&mut self) {
         if let Some(mut nspawn) = self.nspawn.take() {
             // SIGTERM asks systemd-nspawn for an orderly power-off of the container.
-            // SAFETY: signalling our own child by its pid.
-            unsafe { libc::kill(nspawn.id() as i32, libc::SIGTERM) };
-            let deadline = Instant::now() + Duration::from_secs(30);
-            while nspawn.try_wait().ok().flatten().is_none() {
-                if Instant::now() > deadline {
-                    let _ = nspawn.kill();
-                    let _ = nspawn.wait();
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(100));
-            }
+            crate::terminate_and_reap(&mut nspawn, Duration::from_secs(30));
         }
         let _ = std::fs::remove_dir_all(&self.tree);
         let _ = std::fs::remove_file(self.tree.with_extension("console.log"));

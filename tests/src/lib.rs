@@ -224,23 +224,27 @@ impl Proc {
 /// own children in turn, a tool within `[launcher] tool_stop_timeout_ms` (30 s).
 const STOP_GRACE: Duration = Duration::from_secs(40);
 
-impl Drop for Proc {
-    /// SIGTERM first, so a launcher stops and reaps its children (SIGKILL would leave them to
-    /// outlive the test); SIGKILL only if it has not exited within [`STOP_GRACE`].
-    fn drop(&mut self) {
-        let Some(mut child) = self.child.take() else {
-            return;
-        };
-        if let Ok(None) = child.try_wait() {
-            // SAFETY: signalling our own, not yet reaped, child by its pid.
-            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-            let deadline = Instant::now() + STOP_GRACE;
-            while matches!(child.try_wait(), Ok(None)) && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(10));
-            }
+/// Stops a child of the test: SIGTERM, up to `grace` for it to exit (a launcher stops and
+/// reaps its own children; SIGKILL would leave them to outlive the test), then SIGKILL.
+/// Reaped either way.
+pub fn terminate_and_reap(child: &mut Child, grace: Duration) {
+    if let Ok(None) = child.try_wait() {
+        // SAFETY: signalling our own, not yet reaped, child by its pid.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + grace;
+        while matches!(child.try_wait(), Ok(None)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
         }
-        let _ = child.kill();
-        let _ = child.wait();
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            terminate_and_reap(&mut child, STOP_GRACE);
+        }
     }
 }
 

@@ -2,10 +2,10 @@
 //! hand the command and status to the publishing thread.
 //!
 //! iceoryx2 0.10 allocates a small reference count on every loan (`Publisher::loan_uninit`,
-//! found by `tests/controller/rt_loop_no_alloc.rs`), so the RT thread never publishes itself: it writes
-//! into a wait-free triple buffer and unparks the publishing thread, which owns the output
-//! ports. Reading (`Latest::poll`) does not allocate and stays on the RT thread. Nothing on the
-//! RT side allocates, locks, logs or blocks.
+//! found by `tests/controller/rt_loop_no_alloc.rs`), so the RT thread never publishes itself:
+//! it writes into a wait-free triple buffer and unparks the publishing thread, which owns the
+//! output ports. Reading (`Latest::poll`) does not allocate and stays on the RT thread.
+//! Nothing on the RT side allocates, locks, logs or blocks.
 
 use crate::cell::{CellController, CellInputs, CriticalCounts, Input, TickOutcome};
 use cell_runtime::clock::Tick;

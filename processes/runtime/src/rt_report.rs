@@ -228,7 +228,7 @@ pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> String {
     );
     if let Err(e) = setup.fifo {
         let refusal = RtRefusal::from_wire(report.fifo_refusal).unwrap_or(RtRefusal::Other);
-        let facts = match (&facts.group_budget, refusal) {
+        let evidence = match (&facts.group_budget, refusal) {
             (Some((group, us)), RtRefusal::NoGroupBudget) => {
                 format!("cgroup {}, cpu.rt_runtime_us {us}", group.display())
             }
@@ -237,7 +237,7 @@ pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> String {
                 facts.rtprio_limit, facts.cap_sys_nice
             ),
         };
-        line += &format!("; {e} [{facts}]: {}", refusal.remedy());
+        line += &format!("; {e} [{evidence}]: {}", refusal.remedy());
     }
     if let Err(e) = setup.memory {
         let refusal = RtRefusal::from_wire(report.memory_refusal).unwrap_or(RtRefusal::Other);
