@@ -141,12 +141,16 @@ impl Container {
             started,
         };
         container.init_pid = container.wait_for_init();
-        // systemctl answers once systemd has its bus up; --wait then waits for the boot.
+        // Early in the boot systemctl says "offline" (no /run/systemd/system yet) or cannot
+        // reach the bus; once it answers, --wait holds until the boot has finished.
         let state = container.wait_for(
             Duration::from_secs(90),
             "a booted systemd",
             "systemctl is-system-running --wait 2>&1",
-            |out| (!out.contains("Failed to connect")).then(|| out.trim().to_string()),
+            |out| {
+                let state = out.trim();
+                matches!(state, "running" | "degraded").then(|| state.to_string())
+            },
         );
         container.say(&format!("booted: {state}"));
         container
@@ -167,7 +171,10 @@ impl Container {
                 // The fields after the command's closing parenthesis: state, ppid, ...
                 let after = &stat[stat.rfind(')').unwrap() + 2..];
                 let ppid: i32 = after.split(' ').nth(1).unwrap().parse().unwrap();
-                if ppid == nspawn {
+                // nspawn's children include its short-lived outer child; init is the one
+                // that has exec'd systemd.
+                let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default();
+                if ppid == nspawn && comm.trim() == "systemd" {
                     return pid;
                 }
             }
