@@ -51,7 +51,8 @@ fn generated_cells_land_within_half_a_millimetre(n: usize) -> Vec<serde_json::Va
         status.success(),
         "cell eval accuracy exited with {status}\n{text}"
     );
-    let report: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&bench.stdout.join("\n")).unwrap_or_else(|e| panic!("{e}: {text}"));
     for cell in report["cells"].as_array().unwrap() {
         println!(
             "cell {} ({}x{}, camera off {}): {}/{} touched, offsets {} mm",

@@ -243,7 +243,7 @@ fn bad_input_is_refused_before_anything_starts() {
             "{extra:?}: {err}"
         );
         assert!(
-            !String::from_utf8_lossy(&o.stdout).contains("started"),
+            !(err.contains(" (pid ") || String::from_utf8_lossy(&o.stdout).contains(" (pid ")),
             "{extra:?} started a cell"
         );
     }

@@ -123,7 +123,7 @@ fn only_needs_the_campaign_file_and_names_what_is_wrong() {
             "--only {only}: {err}"
         );
         assert!(
-            !String::from_utf8_lossy(&o.stdout).contains("started"),
+            !(err.contains(" (pid ") || String::from_utf8_lossy(&o.stdout).contains(" (pid ")),
             "--only {only} started a cell"
         );
     }

@@ -8,14 +8,15 @@
 //! layout names exists in the experiment's recording.
 
 use cell_integration::{
-    bin, run_scenario, run_scenario_with, shared_run, shipped_config, shipped_scenario, Isolation,
+    bin, recorded_three_screws, run_scenario, run_scenario_with, shipped_config, shipped_scenario,
+    Isolation,
 };
 use shared_types::scenario::Scenario;
 use std::time::Duration;
 
 #[test]
 fn three_screws_are_touched_without_collision() {
-    let shared = shared_run(&shipped_scenario("three_screws"), &shipped_config(), &[]);
+    let shared = recorded_three_screws();
     let run = &shared.run;
     let (summary, log) = (&run.summary, &run.log);
     assert_eq!(summary["screws_total"], 3, "{summary}");
@@ -188,7 +189,7 @@ fn screws_the_camera_did_not_see_go_in_are_served() {
     let summary = &run.summary;
     assert_eq!(summary["screws_total"], 4, "{summary}");
     run.assert_all_touched(4, 2.0);
-    let touched: Vec<u64> = summary["touched_holes"]
+    let touched: Vec<u64> = summary["touched_true_holes"]
         .as_array()
         .unwrap()
         .iter()

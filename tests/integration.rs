@@ -22,6 +22,7 @@ mod ipc_frames;
 mod kinect_udp;
 mod launcher;
 mod loaded_machine;
+mod logs;
 mod readme;
 mod recorder;
 mod replay_modes;

@@ -460,7 +460,7 @@ fn plot_draws_figure_3_from_the_recording() {
         .iter()
         .map(cell_recorder::plot::Figure3::label)
         .collect();
-    assert_eq!(labels, ["HA", "SA 2", "CT 2"]);
+    assert_eq!(labels, ["HA", "SA hole 1", "CT hole 1"]);
     // The synthetic status latches VisionStale on one sample; the next one clears it.
     let marks: Vec<_> = fig.marks.iter().map(|m| m.kind.clone()).collect();
     use cell_recorder::marks::MarkKind;

@@ -10,7 +10,7 @@
 //! Issue 18, path 6: that cell was started for replay (`controller.accept_replayed_input`).
 //! The same replay into a cell that was not latches `ReplayedInput` and never leaves Halt.
 
-use cell_integration::{bin, shared_run, workspace, Isolation, Proc};
+use cell_integration::{bin, recorded_three_screws, workspace, Isolation, Proc};
 use std::path::Path;
 use std::time::Duration;
 
@@ -79,11 +79,7 @@ fn replay_args(iso: &Isolation, mcap: &Path, config: &Path) -> Vec<String> {
 
 /// The recorded run (the shared three_screws run, recorder on): its summary and recording.
 fn recorded() -> (serde_json::Value, std::path::PathBuf) {
-    let shared = shared_run(
-        &workspace().join("deploy/scenarios/three_screws.toml"),
-        &workspace().join("deploy/config/cell.toml"),
-        &[],
-    );
+    let shared = recorded_three_screws();
     assert!(shared.run.status.success(), "the recorded run failed");
     (shared.run.summary, shared.out.join("cell.mcap"))
 }

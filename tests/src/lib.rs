@@ -46,7 +46,7 @@ pub fn bin(name: &str) -> PathBuf {
 
 pub mod container;
 pub mod shared_run;
-pub use shared_run::{shared_run, SharedRun};
+pub use shared_run::{recorded_three_screws, shared_run, SharedRun};
 
 /// The python of the venv in which `tools/install-deps.sh` installs the PyPI `mcap` reader.
 pub fn mcap_python() -> PathBuf {
@@ -115,33 +115,59 @@ impl Drop for Isolation {
 /// A child whose stdout lines arrive on a channel; killed and reaped on drop.
 pub struct Proc {
     child: Option<Child>,
-    lines: Receiver<String>,
+    lines: Receiver<(Pipe, String)>,
     /// Every line seen so far, for failure messages.
     pub seen: Vec<String>,
+    /// The stdout lines among them: what the program prints as its result.
+    pub stdout: Vec<String>,
+}
+
+/// Which of a child's pipes a line came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pipe {
+    Stdout,
+    Stderr,
 }
 
 impl Proc {
-    /// Starts `program args`, stdout piped, stderr inherited.
+    /// Starts `program args`; its stdout (with the machine events on it) and its stderr (its
+    /// log, and its children's) arrive as lines, each whole, in the order they are read.
     pub fn start(program: &Path, args: &[String]) -> Proc {
         let mut child = Command::new(program)
             .args(args)
+            .env(cell_runtime::notify::EVENTS_ENV, "stdout")
             .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
             .spawn()
             .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
-        let stdout = child.stdout.take().unwrap();
         let (tx, lines) = channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
+        let stdout: Box<dyn std::io::Read + Send> = Box::new(child.stdout.take().unwrap());
+        let stderr: Box<dyn std::io::Read + Send> = Box::new(child.stderr.take().unwrap());
+        for (which, pipe) in [(Pipe::Stdout, stdout), (Pipe::Stderr, stderr)] {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                    if tx.send((which, line)).is_err() {
+                        break;
+                    }
                 }
-            }
-        });
+            });
+        }
         Proc {
             child: Some(child),
             lines,
             seen: Vec::new(),
+            stdout: Vec::new(),
         }
+    }
+
+    /// Keeps a line that came in; returns it.
+    fn keep(&mut self, (pipe, line): (Pipe, String)) -> &str {
+        if pipe == Pipe::Stdout {
+            self.stdout.push(line.clone());
+        }
+        self.seen.push(line);
+        self.seen.last().unwrap()
     }
 
     /// The child's pid.
@@ -161,9 +187,7 @@ impl Proc {
             let left = deadline.saturating_duration_since(Instant::now());
             match self.lines.recv_timeout(left) {
                 Ok(line) => {
-                    let got = pick(&line);
-                    self.seen.push(line);
-                    if let Some(v) = got {
+                    if let Some(v) = pick(self.keep(line)) {
                         return v;
                     }
                 }
@@ -208,14 +232,20 @@ impl Proc {
     /// The next line within `timeout`, if one came (kept in `seen` too).
     pub fn next_line(&mut self, timeout: Duration) -> Option<String> {
         let line = self.lines.recv_timeout(timeout).ok()?;
-        self.seen.push(line.clone());
-        Some(line)
+        Some(self.keep(line).to_string())
     }
 
-    /// Drains the remaining lines after the child exited.
+    /// Drains the remaining lines after the child exited: until both pipes are closed, or
+    /// for at most 5 s if something the child started holds one open.
     pub fn rest(&mut self) -> Vec<String> {
-        let rest: Vec<String> = self.lines.try_iter().collect();
-        self.seen.extend(rest.iter().cloned());
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut rest = Vec::new();
+        while let Ok(line) = self
+            .lines
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
+            rest.push(self.keep(line).to_string());
+        }
         rest
     }
 }
@@ -261,7 +291,7 @@ pub fn event(line: &str, event: &str) -> Option<serde_json::Value> {
 pub struct ScenarioRun {
     /// `summary.json`.
     pub summary: serde_json::Value,
-    /// The launcher's stdout, for failure messages.
+    /// The launcher's output and log, for failure messages.
     pub log: String,
     /// Its exit status.
     pub status: ExitStatus,

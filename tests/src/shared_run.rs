@@ -136,3 +136,16 @@ pub fn shared_run(scenario: &Path, config: &Path, extra: &[&str]) -> SharedRun {
         shm_left: shm.lines().map(str::to_string).collect(),
     }
 }
+
+/// The arguments of the recorded three_screws run that several tests read: the tap on, and
+/// every process logging JSON lines (which the log tests parse).
+pub const RECORDED_THREE_SCREWS: &[&str] = &["--log-format", "json"];
+
+/// The shared three_screws run on the shipped config, recorder on, JSON logs.
+pub fn recorded_three_screws() -> SharedRun {
+    shared_run(
+        &crate::shipped_scenario("three_screws"),
+        &crate::shipped_config(),
+        RECORDED_THREE_SCREWS,
+    )
+}

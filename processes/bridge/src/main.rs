@@ -46,9 +46,7 @@ const EXPORT_IDLE: Duration = Duration::from_micros(200);
 const CLOCK_SUFFIX: &str = "clock";
 
 fn main() -> ExitCode {
-    cli::process_main("cell-bridge", || {
-        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
-    })
+    cli::process_main::<Args>("cell-bridge", run)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

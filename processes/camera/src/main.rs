@@ -53,9 +53,7 @@ impl StuckFrame {
 }
 
 fn main() -> ExitCode {
-    cli::process_main("cell-camera", || {
-        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
-    })
+    cli::process_main::<Args>("cell-camera", run)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

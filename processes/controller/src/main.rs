@@ -172,9 +172,7 @@ fn side_thread(shared: Arc<Shared>) -> std::thread::JoinHandle<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    cell_runtime::cli::process_main("cell-controller", || {
-        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
-    })
+    cell_runtime::cli::process_main::<Args>("cell-controller", run)
 }
 
 fn run(args: Args) -> Result<()> {

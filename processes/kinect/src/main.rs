@@ -19,9 +19,7 @@ enum Input {
 }
 
 fn main() -> ExitCode {
-    cli::process_main("cell-kinect", || {
-        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
-    })
+    cli::process_main::<Args>("cell-kinect", run)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

@@ -23,6 +23,9 @@ pub struct CellArgs {
     /// every process it starts). `cell run` defaults to the config's `[sim] clock`.
     #[arg(long, value_name = "CLOCK", value_parser = parse_clock)]
     pub clock: Option<ClockKind>,
+    /// How this process logs.
+    #[command(flatten)]
+    pub log: crate::log::LogArgs,
 }
 
 /// The scenario a sensor process's `--source sim` simulates (its `--scenario`), with its path.
@@ -94,64 +97,41 @@ impl CellArgs {
             ipc.prefix.clone(),
             "--clock".into(),
             clock.name().into(),
+            "--log-format".into(),
+            crate::log::format().name().into(),
         ]
     }
 }
 
-/// Times of log lines, naming their clocks: the wall clock in UTC (`Z`), then the cell's
-/// clock that samples and recordings are stamped with, `sim=` seconds of simulated time or
-/// `mono=` seconds of CLOCK_MONOTONIC, so a log line finds its place in an MCAP file.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct LogTime;
-
-impl tracing_subscriber::fmt::time::FormatTime for LogTime {
-    fn format_time(&self, w: &mut tracing_subscriber::fmt::format::Writer<'_>) -> std::fmt::Result {
-        let wall = humantime::format_rfc3339_micros(std::time::SystemTime::now());
-        match crate::clock::simulated() {
-            Some(sim) => write!(w, "{wall} sim={:.6}s", sim.now_ns() as f64 * 1e-9),
-            None => write!(
-                w,
-                "{wall} mono={:.6}s",
-                crate::clock::monotonic_ns() as f64 * 1e-9
-            ),
-        }
-    }
-}
-
-/// Logs to stderr through `writer` (`RUST_LOG`, default `info`), with [`LogTime`] times.
-pub fn init_logging<W>(writer: W)
-where
-    W: for<'w> tracing_subscriber::fmt::MakeWriter<'w> + Send + Sync + 'static,
-{
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_timer(LogTime)
-        .with_writer(writer)
-        .init();
-}
-
-/// The `main` of every cell process: logs to stderr (`RUST_LOG`, default `info`), runs `run`,
-/// and on an error prints `NAME: error: ...` with its causes and exits with code 2, so a
-/// launcher or systemd sees a failed start the same way for every process.
+/// The `main` of every cell process: parses `A` (or writes its man pages), logs to stderr in
+/// its `--log-format` (`RUST_LOG`, default `info`), runs `run`, and on an error prints
+/// `NAME: error: ...` with its causes and exits with code 2, so a launcher or systemd sees a
+/// failed start the same way for every process.
 ///
 /// Log lines go through a writer thread (tracing-appender, lossy when its buffer is full): a
 /// log call never blocks the caller on stderr. Redirected to a file under heavy write-back, a
 /// synchronous write stalled world_sim's 1 kHz loop for over 40 ms, so the controller rightly
 /// halted on a stale robot/state. The writer is flushed before the process exits.
-pub fn process_main(
+pub fn process_main<A: clap::Parser>(
     name: &str,
-    run: impl FnOnce() -> anyhow::Result<()>,
+    run: impl FnOnce(A) -> anyhow::Result<()>,
 ) -> std::process::ExitCode {
+    let (args, matches) = crate::man::parse_or_write_man_pages::<A>();
+    let format = crate::log::LogFormat::of(&matches);
     let (writer, flush_on_exit) = tracing_appender::non_blocking(std::io::stderr());
-    init_logging(writer);
-    let result = run();
+    crate::log::init(name, format, writer);
+    let result = run(args);
+    // A machine reading JSON lines gets the error as one; a person, as a shell tool prints it.
+    if let (Err(e), crate::log::LogFormat::Json) = (&result, format) {
+        tracing::error!("{e:#}");
+    }
     drop(flush_on_exit);
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("{name}: error: {e:#}");
+            if format == crate::log::LogFormat::Text {
+                eprintln!("{name}: error: {e:#}");
+            }
             std::process::ExitCode::from(2)
         }
     }

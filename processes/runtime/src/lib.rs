@@ -32,6 +32,7 @@ pub mod clock;
 pub mod config;
 pub mod hosts;
 pub mod liveness;
+pub mod log;
 pub mod man;
 pub mod node;
 pub mod notify;

@@ -9,11 +9,14 @@ pub const MAN_PAGES_FLAG: &str = "--man-pages";
 
 /// Parses the command line as `A`, or, when the first argument is [`MAN_PAGES_FLAG`] `DIR`,
 /// writes `A`'s man pages to DIR (one per command and subcommand: `cell.1`, `cell-run.1`, ...),
-/// prints their paths and exits.
-pub fn parse_or_write_man_pages<A: clap::Parser>() -> A {
+/// prints their paths and exits. Also returns the matches, for what every command shares
+/// (`--log-format`).
+pub fn parse_or_write_man_pages<A: clap::Parser>() -> (A, clap::ArgMatches) {
     let mut args = std::env::args_os().skip(1);
     if args.next().as_deref() != Some(OsStr::new(MAN_PAGES_FLAG)) {
-        return A::parse();
+        let matches = A::command().get_matches();
+        let parsed = A::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+        return (parsed, matches);
     }
     let Some(dir) = args.next().map(PathBuf::from) else {
         eprintln!("{MAN_PAGES_FLAG} needs the folder to write the pages to");

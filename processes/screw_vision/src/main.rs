@@ -43,9 +43,7 @@ fn publish_table(
 }
 
 fn main() -> std::process::ExitCode {
-    cell_runtime::cli::process_main("cell-screw-vision", || {
-        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
-    })
+    cell_runtime::cli::process_main::<Args>("cell-screw-vision", run)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

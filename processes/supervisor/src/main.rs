@@ -26,9 +26,7 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    cell_runtime::cli::process_main("cell-supervisor", || {
-        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
-    })
+    cell_runtime::cli::process_main::<Args>("cell-supervisor", run)
 }
 
 fn run(args: Args) -> Result<()> {
@@ -119,22 +117,38 @@ fn run(args: Args) -> Result<()> {
             supervisor.look_over.given_up,
         );
         if places != last_places {
-            let points: Vec<_> = supervisor.look_over.places().map(|p| p.point).collect();
-            tracing::info!(
-                "look-over: {} places to look over {points:.3?}, {} given up",
-                places.0,
-                places.1
-            );
+            let points: Vec<String> = supervisor
+                .look_over
+                .places()
+                .map(|p| cell_runtime::log::point_m(p.point.into()))
+                .collect();
+            let left = match points.is_empty() {
+                true => "nothing left to look over".to_string(),
+                false => format!(
+                    "{} to look over: {}",
+                    cell_runtime::log::plural(places.0, "place"),
+                    points.join(", ")
+                ),
+            };
+            tracing::info!("look-over: {left}; {} given up", places.1);
             last_places = places;
         }
         if changed {
-            tracing::info!(
-                "mode {} (reason {:?}, target {}, hand {:?})",
-                Mode::from_wire(state.mode as u32).map_or("?", Mode::short_name),
-                TransitionReason::from_wire(state.reason as u32),
-                state.target_hole,
-                state.hand_point
-            );
+            let mode = Mode::from_wire(state.mode as u32).unwrap_or(Mode::Halt);
+            let reason = TransitionReason::from_wire(state.reason as u32);
+            let reason = reason.map_or("?".to_string(), |r| format!("{r:?}"));
+            match (mode, state.target_hole) {
+                (Mode::HandApproach, _) => tracing::info!(
+                    "mode HA ({reason}): towards {}",
+                    cell_runtime::log::point_m(state.hand_point)
+                ),
+                (_, hole) if hole >= 0 => tracing::info!(
+                    vision_hole = hole,
+                    "mode {} ({reason}): hole {hole}",
+                    mode.short_name()
+                ),
+                _ => tracing::info!("mode {} ({reason})", mode.short_name()),
+            }
         }
         mode_out.publish_derived(now, inherited.flags(), |m| {
             m.mode = state.mode as u32;

@@ -2,6 +2,7 @@
 
 use anyhow::Context;
 use cell_runtime::{cli::CellArgs, clock, config, node::CellNode, notify, rt, signals::Shutdown};
+use cell_world_sim::contact::{ContactKind, ContactWith};
 use cell_world_sim::{robot::JointCommand, WorldEvents, WorldSim};
 use clap::Parser;
 use shared_types::config::ClockKind;
@@ -25,9 +26,7 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    cell_runtime::cli::process_main("cell-world-sim", || {
-        run(cell_runtime::man::parse_or_write_man_pages::<Args>())
-    })
+    cell_runtime::cli::process_main::<Args>("cell-world-sim", run)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -106,7 +105,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         if let Some(owner) = owner.as_mut() {
             owner.advance_to(now);
         }
-        log_events(&events, &world);
+        log_events(&events);
         state
             .publish(now, |s| world.fill_state(s))
             .context("publishing robot/state")?;
@@ -128,7 +127,7 @@ fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// Logs what happened; events are rare, so the loop formats nothing on a normal tick.
-fn log_events(e: &WorldEvents, world: &WorldSim) {
+fn log_events(e: &WorldEvents) {
     if let Some(v) = e.robot.violation {
         warn!(joint = v.joint, kind = ?v.kind, value = v.value, limit = v.limit, "command breaks a limit; clamped");
     }
@@ -141,11 +140,24 @@ fn log_events(e: &WorldEvents, world: &WorldSim) {
     if e.robot.resumed {
         info!("following robot/command");
     }
+    // world_sim knows the true holes only; `cell run` names them as vision does.
     if let Some(hole) = e.inserted {
-        info!(hole, t_s = world.elapsed_s(), "screw inserted");
+        info!(true_hole = hole, "screw inserted in true hole {hole}");
     }
     if let Some(c) = e.contact {
-        let (with, offset_mm) = (c.with, c.axis_offset_m * 1e3);
-        info!(kind = ?c.kind, with = ?with, axis_offset_mm = offset_mm, depth_mm = c.depth_m * 1e3, "contact");
+        let what = match (c.kind, c.with) {
+            (ContactKind::Touched, ContactWith::Screw(h)) => {
+                format!("touched the screw in true hole {h}")
+            }
+            (ContactKind::Collision, ContactWith::Screw(h)) => {
+                format!("COLLISION with the screw in true hole {h}")
+            }
+            (_, ContactWith::Flank) => "COLLISION with the flank".to_string(),
+        };
+        info!(
+            "{what}: axis offset {:.3} mm, depth {:.3} mm",
+            c.axis_offset_m * 1e3,
+            c.depth_m * 1e3
+        );
     }
 }

@@ -176,6 +176,7 @@ impl Host {
                 "--iox-prefix",
                 &self.prefix,
             ])
+            .env(cell_runtime::notify::EVENTS_ENV, "stdout")
             .stdout(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting {}", exe.display()))?;

@@ -105,8 +105,14 @@ enum BenchCommand {
 }
 
 fn main() {
-    cell_runtime::cli::init_logging(std::io::stderr);
-    let cli = cell_runtime::man::parse_or_write_man_pages::<Cli>();
+    let (cli, matches) = cell_runtime::man::parse_or_write_man_pages::<Cli>();
+    let format = cell_runtime::log::LogFormat::of(&matches);
+    // Lines name the subcommand that wrote them (`tap`, `chaos`); the launcher's are the cell's.
+    let process = match matches.subcommand_name() {
+        Some("run") | None => "cell",
+        Some(sub) => sub,
+    };
+    cell_runtime::log::init(process, format, std::io::stderr);
     let result = match cli.command {
         Command::Run(args) => launcher::run(args),
         Command::Check(args) => check::run(args),

@@ -200,7 +200,9 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
                 run.on_mode(&decode::<SupervisorMode>(&raw), quiet);
             }
             n if n == VISION_SCREWS.spec.name => {
-                tightened.on_table(&decode::<ScrewTable>(&raw));
+                let table = decode::<ScrewTable>(&raw);
+                run.on_table(&table);
+                tightened.on_table(&table);
             }
             n if n == WORLD_TRUTH.spec.name => {
                 let w = decode::<WorldTruth>(&raw);

@@ -123,6 +123,7 @@ impl Drop for Reaped {
 fn spawn(exe: &Path, args: &[String], stdout: bool) -> anyhow::Result<Reaped> {
     let child = Command::new(exe)
         .args(args)
+        .env(cell_runtime::notify::EVENTS_ENV, "stdout")
         .stdout(if stdout {
             Stdio::piped()
         } else {

@@ -206,14 +206,17 @@ pub fn controller(stamp: u64, s: &ControllerStatus) -> Value {
     })
 }
 
-/// The log line of a supervisor transition, e.g. `SA (ScrewSeen), target screw 2`.
+/// The log line of a supervisor transition, e.g. `SA (ScrewSeen), transition 3, hole 2`.
 pub fn mode_message(mode: &SupervisorMode) -> String {
     let name = Mode::from_wire(mode.mode).map_or("unknown mode", Mode::short_name);
     let reason = TransitionReason::from_wire(mode.reason)
         .map_or_else(|| format!("reason {}", mode.reason), |r| format!("{r:?}"));
     let mut text = format!("{name} ({reason}), transition {}", mode.transition_count);
     if mode.target_hole >= 0 {
-        text.push_str(&format!(", target screw {}", mode.target_hole + 1));
+        text.push_str(&format!(
+            ", {}",
+            cell_runtime::log::hole_name(mode.target_hole)
+        ));
     }
     text
 }
@@ -334,7 +337,7 @@ fn hole_color(state: u32, target: bool) -> Rgba {
 }
 
 /// `foxglove.SceneUpdate` of the vision hole table in frame B: a sphere per hole coloured by
-/// state (the target red) and its screw number (id + 1, as in Fig. 3).
+/// state (the target red) and its name (`hole 2`, as in the log and Fig. 3).
 pub fn screws_scene(stamp: u64, t: &ScrewTable) -> Value {
     let n = (t.hole_count as usize).min(MAX_HOLES);
     let (mut spheres, mut texts) = (Vec::with_capacity(n), Vec::with_capacity(n));
@@ -344,7 +347,7 @@ pub fn screws_scene(stamp: u64, t: &ScrewTable) -> Value {
             0.012,
             hole_color(h.state, t.target == i as i32),
         ));
-        texts.push(text(&h.base_position, &format!("{}", h.id + 1)));
+        texts.push(text(&h.base_position, &cell_runtime::log::hole_name(h.id)));
     }
     json!({"deletions": [], "entities": [entity(stamp, frames::BASE, "screws", spheres, vec![], texts)]})
 }

@@ -1,13 +1,15 @@
 //! `cell plot`: the paper's Fig. 3 from a recording's controller/status raw channel: the six
 //! components of e = s - s* on top, the seven joint velocities below, over time, with bands
-//! for HA, SA and CT and the screw number (target hole + 1) on each SA/CT band, and the run's
+//! for HA, SA and CT and the screw's hole (vision's, `hole 2`) on each SA/CT band, and the run's
 //! fault halts (red, with their reason), re-arms (green) and touches (triangles). A recording of
 //! the simulated cell also gets a scatter of where the tool met each screw (world/truth's tool
 //! tip minus the hole centre in the flank plane, issue 20).
 
 use crate::marks::{draw_marks, Mark, MarkKind, Marks};
 use crate::read::{decode, for_each_raw_readable, require_streams, RecordingReadError, Truncation};
+use cell_runtime::log::hole_name;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use shared_types::samples::{ControllerStatus, HoleEvent, HoleWatch, Mode, WorldTruth, JOINTS};
 use shared_types::streams;
 use std::path::{Path, PathBuf};
@@ -65,8 +67,8 @@ pub struct Band {
     pub start_s: f64,
     /// End [s].
     pub end_s: f64,
-    /// Screw number (hole id + 1) for SA and CT, if any.
-    pub screw: Option<i32>,
+    /// Vision's hole for SA and CT, if any.
+    pub vision_hole: Option<i32>,
 }
 
 /// The curves of Fig. 3.
@@ -80,9 +82,9 @@ pub struct Figure3 {
     pub q_dot: Vec<[f64; JOINTS]>,
     /// HA, SA and CT bands (Halt leaves a gap).
     pub bands: Vec<Band>,
-    /// Each touch's hole and tool tip minus hole centre, base x and z [mm] (world/truth;
-    /// empty for a real cell's recording).
-    pub offsets_mm: Vec<(u32, [f64; 2])>,
+    /// Each touch's hole name and tool tip minus hole centre, base x and z [mm]
+    /// (world/truth; empty for a real cell's recording).
+    pub offsets_mm: Vec<(String, [f64; 2])>,
     /// Fault halts, re-arms and touches.
     pub marks: Vec<Mark>,
     /// Log time of the first status, t = 0 [ns].
@@ -135,21 +137,32 @@ impl Figure3 {
         if mode == Mode::Halt {
             return;
         }
-        let screw = (mode != Mode::HandApproach && hole >= 0).then_some(hole + 1);
+        let vision_hole = (mode != Mode::HandApproach && hole >= 0).then_some(hole);
         self.bands.push(Band {
             mode,
             start_s,
             end_s,
-            screw,
+            vision_hole,
         });
     }
 
-    /// The band's label, e.g. `SA 2`.
+    /// The band's label, e.g. `SA hole 2`.
     pub fn label(band: &Band) -> String {
-        match band.screw {
-            Some(n) => format!("{} {n}", band.mode.short_name()),
+        match band.vision_hole {
+            Some(h) => format!("{} {}", band.mode.short_name(), hole_name(h)),
             None => band.mode.short_name().to_string(),
         }
+    }
+
+    /// The name of the hole touched at `log_time_ns`: the hole of the SA or CT band the
+    /// touch falls in (as the log names it), else the world's `true_hole`.
+    pub fn touch_name(&self, log_time_ns: u64, true_hole: u32) -> String {
+        let t = log_time_ns.saturating_sub(self.t0_ns) as f64 * 1e-9;
+        self.bands
+            .iter()
+            .filter(|b| b.start_s <= t && t <= b.end_s)
+            .find_map(|b| b.vision_hole)
+            .map_or_else(|| format!("true hole {true_hole}"), hole_name)
     }
 }
 
@@ -185,7 +198,10 @@ pub fn plot_figure3_sized(
     truths.sort_by_key(|(t, _)| *t);
     let mut fig = Figure3::from_statuses(statuses);
     fig.truncated = summary.truncated;
-    fig.offsets_mm = touch_offsets_mm(truths.iter().map(|(_, w)| w));
+    fig.offsets_mm = touch_offsets_mm(&truths)
+        .into_iter()
+        .map(|(ns, hole, v)| (fig.touch_name(ns, hole), v))
+        .collect();
     fig.add_touches(&truths);
     draw(&fig, png_path, width, height).map_err(|reason| PlotError::Draw {
         path: png_path.into(),
@@ -194,20 +210,18 @@ pub fn plot_figure3_sized(
     Ok(fig)
 }
 
-/// Where the tool met each screw, from world/truth samples in time order: hole and tool tip
-/// minus hole centre in the flank plane [mm].
-pub fn touch_offsets_mm<'a>(
-    truths: impl IntoIterator<Item = &'a WorldTruth>,
-) -> Vec<(u32, [f64; 2])> {
+/// Where the tool met each screw, from `(log_time_ns, world/truth)` in time order: when, the
+/// world's hole, and tool tip minus hole centre in the flank plane [mm].
+pub fn touch_offsets_mm(truths: &[(u64, WorldTruth)]) -> Vec<(u64, u32, [f64; 2])> {
     let mut watch = HoleWatch::default();
     let mut offsets = Vec::new();
-    for w in truths {
+    for (ns, w) in truths {
         watch.update(w, |event| {
             if let HoleEvent::Touched {
                 hole, offset_xz_m, ..
             } = event
             {
-                offsets.push((hole, offset_xz_m.map(|m| m * 1e3)));
+                offsets.push((*ns, hole, offset_xz_m.map(|m| m * 1e3)));
             }
         });
     }
@@ -259,7 +273,7 @@ fn draw(fig: &Figure3, path: &Path, width: u32, height: u32) -> Result<(), Strin
             touches: fig
                 .offsets_mm
                 .iter()
-                .map(|(hole, v)| (hole.to_string(), *v))
+                .map(|(name, v)| (name.clone(), *v))
                 .collect(),
         };
         offsets_panel(&scatter, "tool tip - hole at each touch", &[touches])?;
@@ -315,6 +329,7 @@ fn panel<DB: DrawingBackend>(
     let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 22))
         .margin(12)
+        .margin_right(LEGEND_STRIP_PX)
         .x_label_area_size(40)
         .y_label_area_size(70)
         .build_cartesian_2d(0.0..t_end, lo..hi)
@@ -325,15 +340,24 @@ fn panel<DB: DrawingBackend>(
             band_color(b.mode).filled(),
         );
         chart.draw_series(std::iter::once(rect)).map_err(err)?;
-        if labels && b.end_s - b.start_s > t_end * 0.01 {
-            let at = ((b.start_s + b.end_s) / 2.0, hi - (hi - lo) * 0.04);
-            let text = Text::new(
-                Figure3::label(b),
-                at,
-                ("sans-serif", 16).into_font().color(&BLACK),
-            );
-            chart.draw_series(std::iter::once(text)).map_err(err)?;
+    }
+    // Each band's label centred on it, only where it fits inside the band.
+    let px_per_s = chart.plotting_area().dim_in_pixel().0 as f64 / t_end;
+    let style = ("sans-serif", 16)
+        .into_font()
+        .color(&BLACK)
+        .pos(Pos::new(HPos::Center, VPos::Top));
+    for b in fig.bands.iter().filter(|_| labels) {
+        let label = Figure3::label(b);
+        let (text_px, _) = area.estimate_text_size(&label, &style).map_err(err)?;
+        if (b.end_s - b.start_s) * px_per_s < text_px as f64 + 4.0 {
+            continue;
         }
+        let at = ((b.start_s + b.end_s) / 2.0, hi - (hi - lo) * 0.02);
+        let style = style.clone();
+        chart
+            .draw_series(std::iter::once(Text::new(label, at, style)))
+            .map_err(err)?;
     }
     // The grid over the bands, the curves over both.
     chart
@@ -354,25 +378,62 @@ fn panel<DB: DrawingBackend>(
     )?;
     // Decimate to about two points per pixel column; the shape survives, the file stays small.
     let step = (n / 4000).max(1);
+    let mut legend = Vec::new();
     for (k, name) in names.iter().enumerate() {
         let color = Palette99::pick(k).to_rgba();
         let points = (0..n).step_by(step).map(|i| (fig.t[i], value(i, k)));
         chart
             .draw_series(LineSeries::new(points, color.stroke_width(2)))
-            .map_err(err)?
-            .label(*name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
+            .map_err(err)?;
+        legend.push((name.to_string(), Glyph::Line(color)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(err)
+    if labels {
+        let has = |is: fn(&MarkKind) -> bool| fig.marks.iter().any(|m| is(&m.kind));
+        if has(|k| matches!(k, MarkKind::FaultHalt(_))) {
+            legend.push((
+                "fault halt".into(),
+                Glyph::Line(RGBColor(200, 0, 0).to_rgba()),
+            ));
+        }
+        if has(|k| matches!(k, MarkKind::Rearm)) {
+            legend.push(("re-arm".into(), Glyph::Line(RGBColor(0, 150, 0).to_rgba())));
+        }
+        if has(|k| matches!(k, MarkKind::Touch(_))) {
+            legend.push(("touch".into(), Glyph::Triangle));
+        }
+    }
+    legend_strip(area, &legend).map_err(err)
+}
+
+/// Width of the strip right of each panel that holds its legend, so the legend covers no
+/// curve, band label or marker [px].
+const LEGEND_STRIP_PX: u32 = 110;
+
+/// What a legend entry shows.
+enum Glyph {
+    Line(RGBAColor),
+    Triangle,
+}
+
+/// The legend, top to bottom, in the strip right of the plotting area.
+fn legend_strip<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    entries: &[(String, Glyph)],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let x = area.dim_in_pixel().0 as i32 - LEGEND_STRIP_PX as i32 + 8;
+    for (i, (name, glyph)) in entries.iter().enumerate() {
+        let y = 60 + 20 * i as i32;
+        match glyph {
+            Glyph::Line(color) => area.draw(&PathElement::new(
+                vec![(x, y), (x + 20, y)],
+                color.stroke_width(2),
+            ))?,
+            Glyph::Triangle => area.draw(&TriangleMarker::new((x + 10, y), 6, BLACK.filled()))?,
+        }
+        let font = ("sans-serif", 14).into_font().color(&BLACK);
+        area.draw(&Text::new(name.clone(), (x + 26, y - 7), font))?;
+    }
+    Ok(())
 }
 
 /// The circle drawn around the holes [mm]: issue 20's accuracy goal.
@@ -488,7 +549,7 @@ pub fn run(args: PlotArgs) -> anyhow::Result<i32> {
         .map(|m| match &m.kind {
             MarkKind::FaultHalt(reason) => serde_json::json!({"t_s": t(m), "fault_halt": reason}),
             MarkKind::Rearm => serde_json::json!({"t_s": t(m), "rearm": true}),
-            MarkKind::Touch(hole) => serde_json::json!({"t_s": t(m), "touch": hole}),
+            MarkKind::Touch(hole) => serde_json::json!({"t_s": t(m), "touch_true_hole": hole}),
         })
         .collect();
     println!(
@@ -515,17 +576,17 @@ mod tests {
         w.holes[1].id = 1;
         w.holes[1].position = [0.44, -0.60, 0.70];
         w.tool_tip = [0.4003, -0.58, 0.6996];
-        let mut seq = vec![w];
+        let mut seq = vec![(0, w)];
         w.holes[1].state = HoleState::Inserted as u32;
-        seq.push(w);
+        seq.push((1, w));
         w.holes[1].state = HoleState::Tightened as u32;
         w.tool_tip = [0.4401, -0.58, 0.7002];
-        seq.push(w);
-        seq.push(w); // still tightened: no second touch
+        seq.push((2, w));
+        seq.push((3, w)); // still tightened: no second touch
         let offsets = touch_offsets_mm(&seq);
         assert_eq!(offsets.len(), 1, "{offsets:?}");
-        let (hole, [dx, dz]) = offsets[0];
-        assert_eq!(hole, 1);
+        let (ns, hole, [dx, dz]) = offsets[0];
+        assert_eq!((ns, hole), (2, 1));
         assert!(
             (dx - 0.1).abs() < 1e-9 && (dz - 0.2).abs() < 1e-9,
             "{dx} {dz}"
@@ -556,7 +617,13 @@ mod tests {
                 .map(|(i, &(m, h))| (1_000_000_000 + i as u64 * 500_000_000, status(m, h))),
         );
         let labels: Vec<String> = fig.bands.iter().map(Figure3::label).collect();
-        assert_eq!(labels, ["HA", "SA 1", "CT 1", "SA 2"]);
+        assert_eq!(labels, ["HA", "SA hole 0", "CT hole 0", "SA hole 1"]);
+        // A touch during CT takes the band's name; one outside any band, the true hole's.
+        assert_eq!(fig.touch_name(1_000_000_000 + 1_800_000_000, 7), "hole 0");
+        assert_eq!(
+            fig.touch_name(1_000_000_000 + 200_000_000, 7),
+            "true hole 7"
+        );
         assert_eq!((fig.bands[0].start_s, fig.bands[0].end_s), (0.5, 1.5));
         assert_eq!(fig.bands[3].end_s, 3.0);
         assert_eq!(fig.t.len(), seq.len());

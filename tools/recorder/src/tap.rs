@@ -276,15 +276,58 @@ fn start_metadata(streams: &[&str], clock: &Clock) -> BTreeMap<String, String> {
     m
 }
 
-fn progress_line(elapsed: f64, channels: &Channels) -> String {
-    let parts: Vec<String> = channels
-        .iter()
-        .map(|c| {
-            let n = c.counts();
-            format!("{} {} ({} dropped)", c.spec().name, n.received, n.dropped())
-        })
-        .collect();
-    format!("tap: {elapsed:.1} s: {}", parts.join(", "))
+/// The tap's progress line every `--progress-s`: at INFO when a stream starts or drops samples
+/// and at least once a minute, at DEBUG otherwise, so a journal stays quiet while all is well.
+#[derive(Debug, Default)]
+struct Progress {
+    /// Received and dropped per channel at the last report.
+    seen: Vec<(u64, u64)>,
+    last_info_s: Option<f64>,
+}
+
+impl Progress {
+    const HEARTBEAT_S: f64 = 60.0;
+
+    fn report(&mut self, elapsed: f64, channels: &Channels) {
+        let now: Vec<(u64, u64)> = channels
+            .iter()
+            .map(|c| (c.counts().received, c.counts().dropped()))
+            .collect();
+        let before = std::mem::replace(&mut self.seen, now.clone());
+        let (mut started, mut dropping) = (Vec::new(), Vec::new());
+        for (i, c) in channels.iter().enumerate() {
+            let (received, dropped) = now[i];
+            let (received_before, dropped_before) = before.get(i).copied().unwrap_or((0, 0));
+            if received_before == 0 && received > 0 {
+                started.push(c.spec().name);
+            }
+            if dropped > dropped_before {
+                dropping.push(format!("{} +{}", c.spec().name, dropped - dropped_before));
+            }
+        }
+        let received: u64 = now.iter().map(|n| n.0).sum();
+        let dropped: u64 = now.iter().map(|n| n.1).sum();
+        let live = now.iter().filter(|n| n.0 > 0).count();
+        let mut line = format!(
+            "{elapsed:.1} s: {received} samples from {live} of {} streams, {dropped} dropped",
+            now.len()
+        );
+        if !started.is_empty() {
+            line += &format!("; new: {}", started.join(", "));
+        }
+        if !dropping.is_empty() {
+            line += &format!("; dropping: {}", dropping.join(", "));
+        }
+        let heartbeat = self
+            .last_info_s
+            .is_none_or(|t| elapsed - t >= Self::HEARTBEAT_S);
+        if !started.is_empty() || !dropping.is_empty() || heartbeat {
+            self.last_info_s = Some(elapsed);
+            tracing::info!("{line}");
+        } else {
+            tracing::debug!("{line}");
+        }
+    }
 }
 
 /// Records until `stop()` says so or the duration passes; `on_ready` runs once every stream
@@ -331,6 +374,7 @@ pub fn record(
     on_ready();
     let start = clock.now_ns();
     let mut next_progress = options.progress.map(|p| start + p.as_nanos() as u64);
+    let mut progress = Progress::default();
     let end = options.duration.map(|d| start + d.as_nanos() as u64);
     let mut dumps = Vec::new();
     let queue = writer.as_ref().map(|w| &w.queue);
@@ -346,7 +390,7 @@ pub fn record(
         }
         if let (Some(at), Some(p)) = (next_progress, options.progress) {
             if now >= at {
-                eprintln!("{}", progress_line((now - start) as f64 * 1e-9, &channels));
+                progress.report((now - start) as f64 * 1e-9, &channels);
                 next_progress = Some(at + p.as_nanos() as u64);
             }
         }
@@ -465,13 +509,12 @@ fn start_blackbox(
     let bytes = b.ring_bytes();
     let total: usize = bytes.iter().map(|(_, n)| n).sum();
     let largest = bytes.iter().max_by_key(|(_, n)| *n);
-    eprintln!(
-        "tap: black box into {}: one ring of {:.0} MB ({}: {:.0} MB); at most 6 rings ({:.0} MB) while dumps are written",
+    tracing::info!(
+        "black box into {}: {:.0} MB a ring ({} {:.0} MB), up to 6 rings while dumping",
         dir.display(),
         total as f64 / 1e6,
         largest.map_or("-", |(s, _)| s),
         largest.map_or(0.0, |(_, n)| *n as f64 / 1e6),
-        6.0 * total as f64 / 1e6,
     );
     Ok(b)
 }
@@ -484,13 +527,13 @@ fn report_dump(r: &DumpReport) {
         .collect();
     let seconds = r.window_ns.1.saturating_sub(r.window_ns.0) as f64 * 1e-9;
     match &r.error {
-        None => eprintln!(
-            "tap: black box: wrote {} ({} halt(s): {}; {seconds:.1} s)",
+        None => tracing::info!(
+            "black box: wrote {} ({}: {}; {seconds:.1} s)",
             r.path.display(),
-            r.halts.len(),
+            cell_runtime::log::plural(r.halts.len(), "halt"),
             reasons.join(", ")
         ),
-        Some(e) => eprintln!("tap: black box: FAILED to write {}: {e}", r.path.display()),
+        Some(e) => tracing::error!("black box: FAILED to write {}: {e}", r.path.display()),
     }
 }
 
@@ -517,7 +560,7 @@ pub fn run(args: TapArgs) -> anyhow::Result<i32> {
     let (config, ipc) = args.cell.load()?;
     let options = TapOptions::from_args(&args, &config)?;
     if let Err(e) = lower_priority(args.idle) {
-        eprintln!("tap: warning: cannot lower the priority: {e}");
+        tracing::warn!("cannot lower the priority: {e}");
     }
     let shutdown =
         cell_runtime::signals::Shutdown::install().context("installing signal handlers")?;
@@ -526,9 +569,9 @@ pub fn run(args: TapArgs) -> anyhow::Result<i32> {
             Some(out) => out.display().to_string(),
             None => "the black box only".into(),
         };
-        eprintln!(
-            "tap: recording {} streams into {into}",
-            options.streams.len()
+        tracing::info!(
+            "recording {} into {into}",
+            cell_runtime::log::plural(options.streams.len(), "stream")
         );
         cell_runtime::notify::ready();
     };
@@ -541,11 +584,18 @@ pub fn run(args: TapArgs) -> anyhow::Result<i32> {
     )?;
     let stop = || shutdown.requested().is_some();
     let summary = record(&ipc, &options, &mut clock, &stop, ready)?;
-    println!("{}", summary_json(options.out.as_deref(), &summary));
+    let received: u64 = summary.counts.iter().map(|(_, c)| c.received).sum();
+    let dropped: u64 = summary.counts.iter().map(|(_, c)| c.dropped()).sum();
+    tracing::info!(
+        "finished after {:.1} s: {received} samples, {dropped} dropped, {}",
+        summary.seconds,
+        cell_runtime::log::plural(summary.blackbox.len(), "black-box dump")
+    );
+    cell_runtime::notify::event_line(summary_json(options.out.as_deref(), &summary));
     Ok(0)
 }
 
-/// The summary line `cell tap` prints on stdout.
+/// The summary event `cell tap` puts on the events channel (`ROBOTCELL_EVENTS`).
 pub fn summary_json(out: Option<&Path>, s: &TapSummary) -> serde_json::Value {
     let streams: serde_json::Map<String, serde_json::Value> = s
         .counts

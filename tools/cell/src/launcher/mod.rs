@@ -8,6 +8,7 @@
 //! timeout, and every one is reaped.
 
 pub mod motion;
+pub mod names;
 pub mod observe;
 mod policy;
 pub mod summary;
@@ -528,13 +529,18 @@ pub fn run(args: RunArgs) -> Result<i32> {
         },
     );
     summary.write(&out)?;
+    let offsets: Vec<String> = summary
+        .screws
+        .iter()
+        .map(|s| format!("{} {:.3}", s.name, s.offset_mm))
+        .collect();
     session.say(&format!(
-        "{} of {} screws touched, {} collisions, {} fault halts, offsets {:?} mm; summary in {}",
+        "{} of {} screws touched, {}, {}; axis offsets [mm]: {}; summary in {}",
         summary.screws_touched,
         summary.screws_total,
-        summary.collisions,
-        summary.fault_halts.len(),
-        summary.final_offsets_mm,
+        cell_runtime::log::plural(summary.collisions as usize, "collision"),
+        cell_runtime::log::plural(summary.fault_halts.len(), "fault halt"),
+        offsets.join(", "),
         out.join("summary.json").display()
     ));
     let failed = session.failed() || unfinished;
@@ -595,9 +601,9 @@ fn describe(status: ExitStatus) -> String {
 }
 
 impl Launcher {
+    /// A launcher line: the log's time is the cell's clock.
     fn say(&self, line: &str) {
-        let t = cell_runtime::clock::now_ns().saturating_sub(self.t0_ns) as f64 / 1e9;
-        println!("cell: t={t:8.3}s {line}");
+        tracing::info!("{line}");
     }
 
     fn start(&mut self, i: usize) -> Result<()> {

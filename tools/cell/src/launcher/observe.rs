@@ -3,12 +3,13 @@
 //! It prints a line per event and produces `summary.json`.
 
 use super::motion::MotionLog;
+use super::names::ScrewNames;
 use cell_runtime::node::CellNode;
 use cell_runtime::ports::{Every, PortOpenError};
 use serde::Serialize;
 use shared_types::samples::{
     contact, halt_reason_name, ControllerStatus, HoleEvent, HoleWatch, LatchEvent, LatchWatch,
-    Mode, SupervisorMode, TransitionReason, WorldTruth, LATENCY_BUCKETS,
+    Mode, ScrewTable, SupervisorMode, TransitionReason, WorldTruth, LATENCY_BUCKETS,
 };
 use shared_types::streams;
 
@@ -23,6 +24,8 @@ pub struct Transition {
     pub to: &'static str,
     /// Why.
     pub reason: String,
+    /// Vision's hole of the new SA or CT, or of the one left.
+    pub vision_hole: Option<u32>,
 }
 
 /// A touched screw.
@@ -30,8 +33,10 @@ pub struct Transition {
 pub struct Touch {
     /// Seconds since the run started.
     pub t: f64,
-    /// Hole id.
-    pub hole: u32,
+    /// The world's hole id.
+    pub true_hole: u32,
+    /// Vision's id of the same hole, if vision has seen it.
+    pub vision_hole: Option<u32>,
     /// Tool/screw axis offset at the touch [mm].
     pub offset_mm: f64,
     /// Tool tip minus hole centre in the flank plane, base x and z, at the touch [mm].
@@ -72,6 +77,7 @@ pub struct Observer {
     modes: Every<SupervisorMode>,
     status: Every<ControllerStatus>,
     truth: Every<WorldTruth>,
+    screws: Every<ScrewTable>,
     /// What was seen.
     pub log: RunLog,
 }
@@ -108,6 +114,10 @@ pub struct RunLog {
     last_contact: (u32, i32, [f64; 3]),
     /// How the arm moved while HA followed the hand.
     pub motion: MotionLog,
+    /// One name per screw.
+    pub names: ScrewNames,
+    /// Vision's hole of the current SA or CT, or -1.
+    target_hole: i32,
 }
 
 impl Observer {
@@ -117,6 +127,7 @@ impl Observer {
             modes: node.every(&streams::SUPERVISOR_MODE)?,
             status: node.every(&streams::CONTROLLER_STATUS)?,
             truth: node.every(&streams::WORLD_TRUTH)?,
+            screws: node.every(&streams::VISION_SCREWS)?,
             log: RunLog::new(t0_ns),
         })
     }
@@ -133,6 +144,8 @@ impl Observer {
         for s in statuses {
             self.log.on_status(&s, say);
         }
+        let log = &mut self.log;
+        self.screws.drain(now_ns, |t| log.on_table(t));
         let mut truths = Vec::new();
         self.truth.drain(now_ns, |w| truths.push(*w));
         for w in truths {
@@ -165,6 +178,8 @@ impl RunLog {
             holes: HoleWatch::default(),
             last_contact: (contact::NONE, -1, [0.0; 3]),
             motion: MotionLog::default(),
+            names: ScrewNames::default(),
+            target_hole: -1,
         }
     }
 
@@ -202,19 +217,34 @@ impl RunLog {
         let error = self.last_status.map_or(0.0, |s| {
             s.task_error.iter().map(|e| e * e).sum::<f64>().sqrt()
         });
+        // The hole of the new SA or CT, or the one just left (`TighteningDone` has none).
+        let (hole, what) = match (m.target_hole, self.target_hole) {
+            (new, _) if new >= 0 => (Some(new as u32), ""),
+            (_, left) if left >= 0 => (Some(left as u32), "left "),
+            _ => (None, ""),
+        };
+        let hole_text = hole.map_or(String::new(), |h| {
+            format!(": {what}{}", self.names.of_vision(h))
+        });
         say(format!(
-            "t={t:7.2}s mode {} -> {} ({reason}), screw {}, final error {error:.4}",
+            "mode {} -> {} ({reason}){hole_text}, final error {error:.4}",
             self.mode.short_name(),
             to.short_name(),
-            m.target_hole
         ));
         self.transitions.push(Transition {
             t,
             from: self.mode.short_name(),
             to: to.short_name(),
             reason,
+            vision_hole: hole,
         });
         self.mode = to;
+        self.target_hole = m.target_hole;
+    }
+
+    /// Takes a vision/screws sample.
+    pub fn on_table(&mut self, t: &ScrewTable) {
+        self.names.on_table(t);
     }
 
     /// Takes a controller/status sample.
@@ -225,16 +255,14 @@ impl RunLog {
         if let Some(event) = self.latch.update(s) {
             let t = self.t(s.header.source_time_ns);
             match event {
-                LatchEvent::Stopping => say(format!("t={t:7.2}s controller stopping")),
+                LatchEvent::Stopping => say("controller stopping".to_string()),
                 LatchEvent::FaultHalt(r) => {
                     let reason = halt_reason_name(r);
-                    say(format!("t={t:7.2}s FAULT HALT: {reason}"));
+                    say(format!("FAULT HALT: {reason}"));
                     self.fault_halts.push(FaultHalt { t, reason });
                 }
-                LatchEvent::AwaitingRearm => {
-                    say(format!("t={t:7.2}s controller waiting for re-arm"))
-                }
-                LatchEvent::Armed { .. } => say(format!("t={t:7.2}s controller armed")),
+                LatchEvent::AwaitingRearm => say("controller waiting for re-arm".to_string()),
+                LatchEvent::Armed { .. } => say("controller armed".to_string()),
             }
         }
         self.last_status = Some(*s);
@@ -247,7 +275,8 @@ impl RunLog {
         let hand = (w.hand_present == 1).then_some(w.hand);
         self.motion
             .on_truth(w.header.source_time_ns, w.tool_tip, hand, following);
-        let (touches, holes) = (&mut self.touches, &mut self.holes);
+        self.names.on_truth(w);
+        let (touches, holes, names) = (&mut self.touches, &mut self.holes, &mut self.names);
         holes.update(w, |event| match event {
             HoleEvent::Touched {
                 hole,
@@ -256,23 +285,31 @@ impl RunLog {
             } => {
                 let offset_mm = axis_offset_m * 1e3;
                 say(format!(
-                    "t={t:7.2}s screw {hole} touched, axis offset {offset_mm:.2} mm"
+                    "screw in {} touched, axis offset {offset_mm:.2} mm",
+                    names.of_true(hole)
                 ));
                 touches.push(Touch {
                     t,
-                    hole,
+                    true_hole: hole,
+                    vision_hole: names.vision_hole(hole),
                     offset_mm,
                     offset_xz_mm: offset_xz_m.map(|m| m * 1e3),
                 });
             }
-            HoleEvent::Inserted { hole } => say(format!("t={t:7.2}s screw {hole} inserted")),
+            HoleEvent::Inserted { hole } => {
+                say(format!("screw inserted in {}", names.of_true(hole)))
+            }
         });
         let now_contact = (w.contact, w.contact_hole, w.contact_position);
         if w.contact == contact::COLLISION && now_contact != self.last_contact {
             self.collisions += 1;
+            let with = match u32::try_from(w.contact_hole) {
+                Ok(hole) => format!("the screw in {}", self.names.of_true(hole)),
+                Err(_) => "the flank".to_string(),
+            };
             say(format!(
-                "t={t:7.2}s COLLISION at {:?} (hole {})",
-                w.contact_position, w.contact_hole
+                "COLLISION with {with} at {}",
+                cell_runtime::log::point_m(w.contact_position)
             ));
         }
         self.last_contact = now_contact;

@@ -156,6 +156,36 @@ impl TouchOffsets {
     }
 }
 
+/// A touched screw in `summary.json`: the name the log gives it, and its ids.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScrewTouched {
+    /// `hole 2` (vision's hole), or `true hole 4` where vision never matched it.
+    pub name: String,
+    /// Vision's hole id.
+    pub vision_hole: Option<u32>,
+    /// The world's hole id.
+    pub true_hole: u32,
+    /// When it was touched [s since the start].
+    pub touched_at_s: f64,
+    /// Tool/screw axis offset at the touch [mm].
+    pub offset_mm: f64,
+}
+
+impl ScrewTouched {
+    fn of(t: &Touch) -> ScrewTouched {
+        ScrewTouched {
+            name: t.vision_hole.map_or_else(
+                || format!("true hole {}", t.true_hole),
+                cell_runtime::log::hole_name,
+            ),
+            vision_hole: t.vision_hole,
+            true_hole: t.true_hole,
+            touched_at_s: t.t,
+            offset_mm: t.offset_mm,
+        }
+    }
+}
+
 /// The run's outcome.
 #[derive(Debug, Serialize)]
 pub struct Summary {
@@ -172,9 +202,11 @@ pub struct Summary {
     pub hand: HandCounts,
     /// Collisions.
     pub collisions: u64,
-    /// The holes touched, in order.
-    pub touched_holes: Vec<u32>,
-    /// When each was touched [s since the start], in `touched_holes`' order.
+    /// Each screw touched, in order, by its one name.
+    pub screws: Vec<ScrewTouched>,
+    /// The world's holes touched, in order.
+    pub touched_true_holes: Vec<u32>,
+    /// When each was touched [s since the start], in touch order.
     pub touched_at_s: Vec<f64>,
     /// Axis offsets at each touch [mm].
     pub final_offsets_mm: Vec<f64>,
@@ -221,7 +253,8 @@ impl Summary {
             screws_touched: observer.touches.len(),
             hand: HandCounts::of(observer, duration_s),
             collisions: observer.collisions,
-            touched_holes: observer.touches.iter().map(|t| t.hole).collect(),
+            screws: observer.touches.iter().map(ScrewTouched::of).collect(),
+            touched_true_holes: observer.touches.iter().map(|t| t.true_hole).collect(),
             touched_at_s: observer.touches.iter().map(|t| t.t).collect(),
             final_offsets_mm: observer.touches.iter().map(|t| t.offset_mm).collect(),
             offsets: TouchOffsets::of(&observer.touches),
@@ -266,6 +299,7 @@ mod tests {
             from,
             to,
             reason: reason.into(),
+            vision_hole: None,
         }
     }
 
@@ -298,7 +332,8 @@ mod tests {
     fn touch_offsets_have_a_mean_vector_and_a_largest_magnitude() {
         let touch = |dx: f64, dz: f64| Touch {
             t: 0.0,
-            hole: 0,
+            true_hole: 0,
+            vision_hole: None,
             offset_mm: dx.hypot(dz),
             offset_xz_mm: [dx, dz],
         };

@@ -297,7 +297,7 @@ fn draw_controller(frame: &mut Frame, snap: &Snapshot, area: Rect) {
     };
     let target = match c.target_hole {
         -1 => String::new(),
-        hole => format!("  target hole {hole}"),
+        hole => format!("  target {}", cell_runtime::log::hole_name(hole)),
     };
     let compute_style = match c.compute_p99_us {
         Some(p99) if p99 > c.period_us => Style::new().red(),
