@@ -77,6 +77,7 @@ fn the_package_runs_the_cell_under_systemd_in_a_container_in_real_time() {
 
     let start = c.sh("systemctl start robotcell-sim.target robotcell.target 2>&1; echo rc=$?");
     assert!(start.contains("rc=0"), "{start}\n{}", c.journal(""));
+    let cell_started = std::time::Instant::now();
     let services = c.wait_for(
         Duration::from_secs(30),
         "every service active",
@@ -141,7 +142,7 @@ fn the_package_runs_the_cell_under_systemd_in_a_container_in_real_time() {
     let touch = c.wait_for(
         Duration::from_secs(180),
         "a touch in world_sim's journal",
-        "journalctl --no-pager -o cat -u robotcell-world-sim | grep contact | grep Touched",
+        "journalctl --no-pager -o cat -u robotcell-world-sim | grep 'touched the screw'",
         |out| out.lines().next().map(str::to_string),
     );
     c.say(&format!("touched: {touch}"));
@@ -212,6 +213,21 @@ fn the_package_runs_the_cell_under_systemd_in_a_container_in_real_time() {
         !opened && !intruder.contains("\"controller\":{"),
         "another user read the cell:\n{intruder}"
     );
+
+    // What a person reads of a minute of the cell in the journal: short lines.
+    std::thread::sleep(Duration::from_secs(60).saturating_sub(cell_started.elapsed()));
+    let journal = c.sh("journalctl --no-pager -o cat -u 'robotcell*'");
+    let longest = journal
+        .lines()
+        .max_by_key(|l| l.chars().count())
+        .unwrap_or_default();
+    c.say(&format!(
+        "journal of {:.0} s of the cell: {} lines, the longest {} characters: {longest}",
+        cell_started.elapsed().as_secs_f64(),
+        journal.lines().count(),
+        longest.chars().count()
+    ));
+    assert!(longest.chars().count() <= 200, "{journal}");
 
     // Stops leave no shared memory of the cell behind. systemctl returns once the targets
     // have stopped; robotcell-cleanup.service stops after every unit of the cell.

@@ -631,38 +631,29 @@ impl RtRefusal {
         match self {
             RtRefusal::None => "",
             RtRefusal::RtprioLimit => {
-                "RLIMIT_RTPRIO is below the priority: set LimitRTPRIO= in the unit (or \
-                 `ulimit -r`) to at least the configured rt_priority; where the service manager \
-                 cannot raise the hard limit (in a container it clamps LimitRTPRIO= to it), \
-                 grant the unit AmbientCapabilities=CAP_SYS_NICE"
+                "raise LimitRTPRIO= (ulimit -r) to rt_priority; in a container, which clamps \
+                 it, grant AmbientCapabilities=CAP_SYS_NICE"
             }
             RtRefusal::NoGroupBudget => {
-                "the process's cgroup has no real-time budget (RT group scheduling, \
-                 cpu.rt_runtime_us = 0): give that cgroup and each parent a budget, parents \
-                 first, or run the unit in a cgroup without the cpu controller"
+                "give the cgroup and each parent a cpu.rt_runtime_us budget, parents first, or \
+                 run it outside the cpu controller"
             }
             RtRefusal::NoSystemBudget => {
-                "kernel.sched_rt_runtime_us is 0: set it to 950000 (sysctl), the kernel default"
+                "set kernel.sched_rt_runtime_us to 950000 (sysctl), the kernel default"
             }
-            RtRefusal::PriorityOutOfRange => {
-                "the priority is outside 1-99: set rt_priority in cell.toml between 1 and 98"
-            }
+            RtRefusal::PriorityOutOfRange => "set rt_priority in cell.toml between 1 and 98",
             RtRefusal::MemlockLimit => {
-                "RLIMIT_MEMLOCK is too small to lock the process: set LimitMEMLOCK=infinity in \
-                 the unit (or `ulimit -l unlimited`); where the service manager cannot raise \
-                 the hard limit (a container), grant AmbientCapabilities=CAP_IPC_LOCK"
+                "set LimitMEMLOCK=infinity (ulimit -l unlimited); in a container, which clamps \
+                 it, grant AmbientCapabilities=CAP_IPC_LOCK"
             }
             RtRefusal::MemoryCgroupLimit => {
-                "the process's memory does not fit its cgroup's memory limit once locked: \
-                 raise MemoryMax= (or the container's memory limit)"
+                "raise MemoryMax= (or the container's memory limit) above the process's size"
             }
             RtRefusal::MemlockBlocked => {
-                "a seccomp filter blocks mlockall, as a container's manager does without \
-                 CAP_IPC_LOCK: give the container CAP_IPC_LOCK (systemd-nspawn \
-                 --capability=CAP_IPC_LOCK, docker --cap-add IPC_LOCK) and the unit \
-                 AmbientCapabilities=CAP_IPC_LOCK"
+                "seccomp blocks mlockall: give the container CAP_IPC_LOCK (nspawn --capability, \
+                 docker --cap-add) and the unit AmbientCapabilities=CAP_IPC_LOCK"
             }
-            RtRefusal::Other => "refused for a reason not diagnosed here: the log names the errno",
+            RtRefusal::Other => "not diagnosed here: the errno says why",
         }
     }
 }
@@ -926,6 +917,12 @@ mod tests {
         for refusal in RtRefusal::ALL {
             assert_eq!(RtRefusal::from_wire(refusal as u32), Some(refusal));
             assert_eq!(refusal.remedy().is_empty(), refusal == RtRefusal::None);
+            // A remedy fits a journal line and `cell top`'s panel (README, "The real-time host").
+            assert!(
+                refusal.remedy().len() <= 140,
+                "{refusal:?}: {}",
+                refusal.remedy()
+            );
         }
         assert_eq!(RtRefusal::from_wire(RtRefusal::ALL.len() as u32), None);
     }

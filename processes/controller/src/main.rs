@@ -97,7 +97,7 @@ fn publishing_thread(
         })();
         // The output path is as real-time as the loop, one priority below it.
         if let Err(e) = rt::set_fifo_priority((priority - 1).max(1)) {
-            tracing::warn!("publishing thread: {}", rt_report::fifo_refused(e));
+            rt_report::warn_fifo_refused("publishing thread", e);
         }
         let (_node, mut ports) = match opened {
             Ok(opened) => {

@@ -212,10 +212,10 @@ fn cpu_mask() -> u64 {
     }
 }
 
-/// One line for the start-up log: what runs, and for each refused step its errno, the facts
-/// behind the diagnosis and the remedy.
-pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> String {
-    let mut line = format!(
+/// The start-up log: a line of what runs, then for each refused step a line of its errno and
+/// the facts behind the diagnosis, and one of its remedy; each line short enough for a journal.
+pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> Vec<String> {
+    let mut lines = vec![format!(
         "{} priority {}, memory {}, CPUs {}",
         report.policy_name(),
         report.priority,
@@ -225,7 +225,7 @@ pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> String {
             "not locked"
         },
         report.cpu_list()
-    );
+    )];
     if let Err(e) = setup.fifo {
         let refusal = RtRefusal::from_wire(report.fifo_refusal).unwrap_or(RtRefusal::Other);
         let evidence = match (&facts.group_budget, refusal) {
@@ -237,7 +237,8 @@ pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> String {
                 facts.rtprio_limit, facts.cap_sys_nice
             ),
         };
-        line += &format!("; {e} [{evidence}]: {}", refusal.remedy());
+        lines.push(format!("{e}: {evidence}"));
+        lines.push(format!("to allow it: {}", refusal.remedy()));
     }
     if let Err(e) = setup.memory {
         let refusal = RtRefusal::from_wire(report.memory_refusal).unwrap_or(RtRefusal::Other);
@@ -247,15 +248,13 @@ pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> String {
         let size = facts
             .virtual_bytes
             .map_or_else(|| "?".into(), |b| format!("{} MiB", b >> 20));
-        line += &format!(
-            "; {e} [RLIMIT_MEMLOCK {limit}, CAP_IPC_LOCK {}, seccomp {}, process size \
-             {size}]: {}",
-            facts.cap_ipc_lock,
-            facts.seccomp_filtered,
-            refusal.remedy()
-        );
+        lines.push(format!(
+            "{e}: RLIMIT_MEMLOCK {limit}, CAP_IPC_LOCK {}, seccomp {}, process size {size}",
+            facts.cap_ipc_lock, facts.seccomp_filtered,
+        ));
+        lines.push(format!("to allow it: {}", refusal.remedy()));
     }
-    line
+    lines
 }
 
 /// Logs once what the calling thread's set-up achieved (a warning naming each refused step,
@@ -263,11 +262,14 @@ pub fn describe(report: &RtReport, setup: &RtSetup, facts: &RtFacts) -> String {
 pub fn announce(setup: &RtSetup) -> RtReport {
     let facts = RtFacts::read();
     let report = report(setup, &facts);
-    let line = describe(&report, setup, &facts);
+    let lines = describe(&report, setup, &facts);
     if setup.fifo.is_ok() && setup.memory.is_ok() {
-        tracing::info!("real-time set-up: {line}");
+        tracing::info!("real-time set-up: {}", lines[0]);
     } else {
-        tracing::warn!("real-time set-up incomplete: {line}");
+        tracing::warn!("real-time set-up incomplete: {}", lines[0]);
+        for line in &lines[1..] {
+            tracing::warn!("real-time set-up: {line}");
+        }
     }
     if let Err(e) = setup.timer_slack {
         tracing::warn!("{e}");
@@ -275,14 +277,16 @@ pub fn announce(setup: &RtSetup) -> RtReport {
     report
 }
 
-/// The warning for a refused `SCHED_FIFO` on a thread that asks for nothing else.
-pub fn fifo_refused(e: RtSetupError) -> String {
+/// Warns of a refused `SCHED_FIFO` on a thread that asks for nothing else: what `thread` was
+/// refused and why, then the remedy, a line each.
+pub fn warn_fifo_refused(thread: &str, e: RtSetupError) {
     match e {
         RtSetupError::Fifo { priority, errno } => {
             let refusal = diagnose_fifo(errno, priority, &RtFacts::read());
-            format!("{e} ({refusal:?}): {}", refusal.remedy())
+            tracing::warn!("{thread}: {e} ({refusal:?}); running without it");
+            tracing::warn!("{thread}: to allow it: {}", refusal.remedy());
         }
-        other => other.to_string(),
+        other => tracing::warn!("{thread}: {other}; running without it"),
     }
 }
 
@@ -425,12 +429,24 @@ mod tests {
         assert_ne!(report.memory_refusal, 0);
         assert_ne!(report.fifo_refusal, 0);
         assert_ne!(report.cpus, 0, "a thread runs on at least one CPU");
-        let line = describe(&report, &setup, &facts);
+        let lines = describe(&report, &setup, &facts);
         assert!(
-            line.starts_with("SCHED_OTHER priority 0, memory not locked, CPUs "),
-            "{line}"
+            lines[0].starts_with("SCHED_OTHER priority 0, memory not locked, CPUs "),
+            "{lines:?}"
         );
-        assert!(line.contains("SCHED_FIFO priority 50 refused"), "{line}");
-        assert!(line.contains("RLIMIT_MEMLOCK"), "{line}");
+        assert!(
+            lines[1].contains("SCHED_FIFO priority 50 refused"),
+            "{lines:?}"
+        );
+        assert!(lines[2].starts_with("to allow it: "), "{lines:?}");
+        assert!(lines[3].contains("RLIMIT_MEMLOCK"), "{lines:?}");
+        assert_eq!(lines.len(), 5, "{lines:?}");
+        for line in &lines {
+            assert!(
+                line.len() <= 150,
+                "a journal line of {}: {line}",
+                line.len()
+            );
+        }
     }
 }

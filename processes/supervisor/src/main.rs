@@ -51,8 +51,7 @@ fn run(args: Args) -> Result<()> {
         .context("opening supervisor/mode")?;
     // supervisor/mode is critical: the loop must not starve behind perception or a hog.
     if let Err(e) = cell_runtime::rt::set_fifo_priority(config.supervisor.rt_priority) {
-        let why = cell_runtime::rt_report::fifo_refused(e);
-        tracing::warn!("supervisor: {why}; running without it");
+        cell_runtime::rt_report::warn_fifo_refused("supervisor", e);
     }
     let mut clock = Clock::join(args.cell.clock(), &ipc, "supervisor", Rank::Supervisor, &[])?;
     let mut supervisor = Supervisor::new(&config, clock.now_ns());

@@ -44,9 +44,12 @@ pub fn run(args: CleanupArgs) -> Result<i32> {
         return Ok(1);
     }
     let removed = cell_runtime::node::remove_shared_memory(&ipc)?;
-    println!(
-        "removed {removed} shared-memory files of prefix {}",
-        ipc.prefix
-    );
+    println!("{}", removed_message(removed, &ipc.prefix));
     Ok(0)
+}
+
+/// What a clean-up of the cell's shared memory says it did.
+pub fn removed_message(removed: usize, prefix: &str) -> String {
+    let files = cell_runtime::log::plural(removed, "shared-memory file");
+    format!("removed {files} of prefix {prefix}")
 }

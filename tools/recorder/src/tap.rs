@@ -312,12 +312,15 @@ impl Progress {
             "{elapsed:.1} s: {received} samples from {live} of {} streams, {dropped} dropped",
             now.len()
         );
-        if !started.is_empty() {
-            line += &format!("; new: {}", started.join(", "));
-        }
-        if !dropping.is_empty() {
-            line += &format!("; dropping: {}", dropping.join(", "));
-        }
+        // Names while they are few, so the line stays short however many streams there are.
+        let few = |what: &str, items: &[String]| match items.len() {
+            0 => String::new(),
+            1..=3 => format!("; {what}: {}", items.join(", ")),
+            n => format!("; {what}: {}", cell_runtime::log::plural(n, "stream")),
+        };
+        let started: Vec<String> = started.iter().map(|s| s.to_string()).collect();
+        line += &few("new", &started);
+        line += &few("dropping", &dropping);
         let heartbeat = self
             .last_info_s
             .is_none_or(|t| elapsed - t >= Self::HEARTBEAT_S);

@@ -232,10 +232,7 @@ impl Session {
         drop((arm, observer, clock, node));
         let say = |m: &str| launcher.say(m);
         match cell_runtime::node::remove_shared_memory(&ipc) {
-            Ok(n) => say(&format!(
-                "removed {n} shared-memory files of prefix {}",
-                ipc.prefix
-            )),
+            Ok(n) => say(&crate::cleanup::removed_message(n, &ipc.prefix)),
             Err(e) => say(&format!("could not clean up /dev/shm: {e}")),
         }
     }
