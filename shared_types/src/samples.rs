@@ -651,7 +651,7 @@ impl RtRefusal {
             }
             RtRefusal::MemlockBlocked => {
                 "seccomp blocks mlockall: give the container CAP_IPC_LOCK (nspawn --capability, \
-                 docker --cap-add) and the unit AmbientCapabilities=CAP_IPC_LOCK"
+                 docker --cap-add), the unit AmbientCapabilities=CAP_IPC_LOCK"
             }
             RtRefusal::Other => "not diagnosed here: the errno says why",
         }
