@@ -97,6 +97,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     }));
     let prober = probe_clocks(&session, &imports, &shutdown);
     let mut next_report = monotonic_ns();
+    let mut reports = Reports::default();
     while shutdown.requested().is_none() {
         let mut moved = 0;
         for e in &mut exports {
@@ -106,7 +107,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             moved += i.drain(&node);
         }
         if monotonic_ns() >= next_report {
-            report(&imports);
+            reports.report(&imports, monotonic_ns());
             notify::watchdog();
             next_report = monotonic_ns() + 5_000_000_000;
         }
@@ -459,6 +460,24 @@ impl Import {
         }
     }
 
+    /// The report line: counters, then the clock estimate.
+    fn describe(&self) -> String {
+        let (c, e) = (&self.counters, self.estimate());
+        let refused: u64 = c.refused.values().sum();
+        let held: u64 = c.held.values().sum();
+        let clock = e.map_or("no clock estimate yet".to_string(), |e| {
+            format!(
+                "offset {:.1} us, round trip {:.1} us",
+                e.offset_ns as f64 / 1e3,
+                e.round_trip_ns as f64 / 1e3
+            )
+        });
+        format!(
+            "imported {}, refused {refused}, held back {held}, invalid {}, peer restarts {}; {clock}",
+            c.imported, c.invalid, c.peer_restarts
+        )
+    }
+
     fn summary(&self) -> serde_json::Value {
         let (c, e) = (&self.counters, self.estimate());
         json!({
@@ -514,9 +533,42 @@ impl Drop for ProbeThread {
     }
 }
 
-/// Logs each import route's clock offset, round trip and counters.
-fn report(imports: &[Import]) {
-    for i in imports {
-        tracing::info!("{}: {}", i.key, i.summary());
+/// What the last report of each import route said, so that the next one logs at INFO only
+/// when something changed (a refusal, a bad sample, a peer restart, the clock estimate coming
+/// or going) and at least once a minute; at DEBUG otherwise.
+#[derive(Default)]
+struct Reports {
+    last: Vec<(u64, u64, u64, bool)>,
+    last_info_ns: Option<u64>,
+}
+
+impl Reports {
+    const HEARTBEAT_NS: u64 = 60_000_000_000;
+
+    /// Logs each import route's counters, clock offset and round trip.
+    fn report(&mut self, imports: &[Import], now_ns: u64) {
+        let now: Vec<_> = imports
+            .iter()
+            .map(|i| {
+                let c = &i.counters;
+                let refused = c.refused.values().sum::<u64>() + c.held.values().sum::<u64>();
+                (refused, c.invalid, c.peer_restarts, i.estimate().is_some())
+            })
+            .collect();
+        let changed = now != self.last;
+        let heartbeat = self
+            .last_info_ns
+            .is_none_or(|t| now_ns.saturating_sub(t) >= Self::HEARTBEAT_NS);
+        self.last = now;
+        if changed || heartbeat {
+            self.last_info_ns = Some(now_ns);
+        }
+        for i in imports {
+            let line = i.describe();
+            match changed || heartbeat {
+                true => tracing::info!("{}: {line}", i.key),
+                false => tracing::debug!("{}: {line}", i.key),
+            }
+        }
     }
 }
