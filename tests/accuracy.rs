@@ -1,10 +1,10 @@
-//! Issue 20: where the tool lands on cells nobody tuned for. `cell eval accuracy` generates
+//! Where the tool lands on cells nobody tuned for. `cell eval accuracy` generates
 //! cells (grid, order, timing, noise, light, calibration errors, flank distance), fits the
 //! camera mount and teaches the approach where the mount is off, and runs each on simulated
 //! time. On the first cells of seed 1 every screw must be touched without collision and every
 //! touch must land within 0.5 mm of the screw's axis: one cell in the fast tier, four (one
 //! with its camera mount off) in the long one. The full 20-cell bench is `cell eval accuracy`
-//! (README, "Where the tool lands").
+//! (docs/src/calibration.md; its results: docs/src/design-notes.md, "where the tool lands").
 
 use cell_integration::{bin, shipped_config, Proc};
 use std::time::Duration;

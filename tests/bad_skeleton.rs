@@ -1,4 +1,4 @@
-//! Issue 19's bad input, at the level of the arm: the real kinect sim source feeds a
+//! Bad skeleton input, at the level of the arm: the real kinect sim source feeds a
 //! simulated three_screws cell (a) a skeleton whose every second frame is invalid (not
 //! tracked), and (b) a hand that jumps back and forth between its true point and one 0.3 m
 //! away, from the middle of the first HA episode on. Neither may make the arm oscillate or

@@ -1,4 +1,4 @@
-//! Issue 13, the black box: `cell run` keeps one beside the continuous recording. A camera
+//! The black box: `cell run` keeps one beside the continuous recording. A camera
 //! killed in SA fault-halts the controller (VisionStale), and the tap writes one file into
 //! DIR/blackbox holding `blackbox_before_s` before the halt and `blackbox_after_s` after it:
 //! raw camera frames, robot/state at 1 kHz with no gap, and the halt in controller/status.

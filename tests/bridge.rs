@@ -1,6 +1,6 @@
-//! Issue 16: cell-bridge carries a stream between two hosts over Zenoh. Here the hosts are
-//! two iceoryx2 roots and prefixes on one machine, the bridges peers on 127.0.0.1, and the
-//! test's own Zenoh session plays a peer that sends garbage and foreign layouts.
+//! Streams across hosts: cell-bridge carries a stream between two hosts over Zenoh. Here the
+//! hosts are two iceoryx2 roots and prefixes on one machine, the bridges peers on 127.0.0.1,
+//! and the test's own Zenoh session plays a peer that sends garbage and foreign layouts.
 
 use cell_integration::hosts::{shipped_processes_but, write_config, write_config_for, BridgePair};
 use cell_integration::{bin, event, Isolation, Proc};

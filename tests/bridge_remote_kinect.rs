@@ -1,5 +1,5 @@
-//! Issue 16, point 1: the Kinect on its own PC. Host A runs only the kinect (sim source) and
-//! its bridge; host B runs the rest of the cell and its bridge; each is a `cell run` of a
+//! Streams across hosts, the Kinect on its own PC. Host A runs only the kinect (sim source)
+//! and its bridge; host B runs the rest of the cell and its bridge; each is a `cell run` of a
 //! config split by `cell_runtime::hosts::host_config`, on its own iceoryx2 root and prefix.
 //! kinect/skeleton crosses from A to B, and world/truth (which the simulated Kinect observes)
 //! from B to A, over Zenoh on 127.0.0.1. The bridges refuse simulated time, so this runs on

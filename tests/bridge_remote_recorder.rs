@@ -1,6 +1,6 @@
-//! Issue 16, point 2: the recorder on another host. Host B runs the whole cell (on real time,
-//! since the bridge cannot join simulated time) with its local tap, and its bridge exports
-//! every stream it publishes but the raw camera frames. Host A runs only its bridge and
+//! Streams across hosts, the recorder on another host. Host B runs the whole cell (on real
+//! time, since the bridge cannot join simulated time) with its local tap, and its bridge
+//! exports every stream it publishes but the raw camera frames. Host A runs only its bridge and
 //! `cell tap`. A's recording must validate, and hold every robot/state sample of B's, or
 //! count the missing ones in its metadata; what it holds must be the same bytes.
 //! The arm's progress does not matter here: a fault halt of B's cell still publishes every

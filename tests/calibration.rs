@@ -1,7 +1,9 @@
-//! Issue 6: touch calibration. With the coarse shipped config, calibration_error.toml's camera
-//! mount is 5 mm and 2 degrees off. `cell calibrate --camera-mount` fits the mount to the holes
-//! it sees (issue 20), then teaches E,sa_T_E* (eq. 26) on three screws; with the config it
-//! writes, `cell run` must touch 3 of 3 screws within 0.5 mm, with no collision. Issue 20: the shipped approach is what teaching on three_screws (whose true
+//! Touch calibration, for a cell whose camera calibration is too coarse for screw vision to
+//! place the tool. With the coarse shipped config, calibration_error.toml's camera mount is
+//! 5 mm and 2 degrees off. `cell calibrate --camera-mount` fits the mount to the holes it sees,
+//! then teaches E,sa_T_E* (eq. 26) on three screws; with the config it writes, `cell run` must
+//! touch 3 of 3 screws within 0.5 mm, with no collision. Where the tool lands on the shipped
+//! cell is pinned too: the shipped approach is what teaching on three_screws (whose true
 //! calibration is the shipped one) gives today, so a change to vision or to SA that moves where
 //! SA ends fails here instead of moving every touch aside.
 

@@ -1,4 +1,4 @@
-//! Issue 4: the real `cell-camera --source opencv` reads an image sequence and an MJPG video
+//! The real `cell-camera --source opencv` reads an image sequence and an MJPG video
 //! written from rendered frames and publishes every frame on camera/image, 1024x768, stamped
 //! at capture and carrying the q of the robot/state the test publishes; frames of another size
 //! are rejected unless --resize; a missing file or device exits non-zero with a clear message.

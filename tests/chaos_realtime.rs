@@ -1,5 +1,6 @@
-//! Issue 14 on real time: a short campaign keeps the wall-clock evidence (`cell chaos
-//! --realtime`), alone in its test binary.
+//! The fault campaign on real time: a short campaign keeps the wall-clock evidence (`cell
+//! chaos --realtime`), alone in its test binary so that no simulated campaign loads the
+//! machine beside it.
 
 use cell_integration::{
     bin, is_running, retry_once_after_machine_stall, started_pid, workspace, Attempt, Isolation,

@@ -2,7 +2,7 @@
 //! HA to the controller) starts until the restarted Kinect is fresh, and no fault halt
 //! follows. On simulated time, with no fault before it, the fault lands on the same cell every
 //! time: noisy_kinect_fast tightens its first screw until 22.24 s and then looks over the
-//! place where the operator put the second one in meanwhile (README, "The look-over").
+//! place where the operator put the second one in meanwhile (docs/src/concepts/modes.md).
 //! Before this gate the look-over started 450 ms after the kill, before the launcher had
 //! restarted the Kinect, and the controller latched KinectStale at once.
 

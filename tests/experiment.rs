@@ -1,11 +1,11 @@
-//! Issue 6: the paper's experiment end to end. `cell run` on three_screws.toml starts the
+//! The paper's experiment end to end. `cell run` on three_screws.toml starts the
 //! real processes (world_sim, controller, supervisor, screw vision, camera and kinect sim
 //! sources), arms the controller once, and must touch 3 of 3 screws with no collision and
-//! every axis offset at or under 2 mm. Issue 17: the run leaves nothing in /dev/shm, and the
-//! cell serves screws the camera never saw go in (screws_in_place.toml). Issue 19: screws put
-//! in while the arm tightens another are found by the supervisor's look-over
-//! (noisy_kinect_fast.toml). Issue 13: every topic and message path that the shipped Foxglove
-//! layout names exists in the experiment's recording.
+//! every touch within 0.5 mm of its hole's centre. Beside it: the run leaves nothing in
+//! /dev/shm; the cell serves screws already in place, which the camera never saw go in
+//! (screws_in_place.toml); screws put in while the arm tightens another are found by the
+//! supervisor's look-over (noisy_kinect_fast.toml); and every topic and message path that the
+//! shipped Foxglove layout names exists in the experiment's recording.
 
 use cell_integration::{
     bin, recorded_three_screws, run_scenario, run_scenario_with, shipped_config, shipped_scenario,
@@ -20,7 +20,8 @@ fn three_screws_are_touched_without_collision() {
     let run = &shared.run;
     let (summary, log) = (&run.summary, &run.log);
     assert_eq!(summary["screws_total"], 3, "{summary}");
-    // Issue 20: on the exactly calibrated cell, within half a millimetre (the paper's 5 mm).
+    // Where the tool lands: on the exactly calibrated cell, within half a millimetre (the
+    // paper's 5 mm).
     run.assert_all_touched(3, 0.5);
     // The offsets as vectors agree with the magnitudes.
     let vectors = summary["offset_vectors_mm"].as_array().unwrap();
@@ -52,7 +53,8 @@ fn three_screws_are_touched_without_collision() {
     for mode in ["HA", "SA", "CT"] {
         assert!(modes.contains(&mode), "no {mode} in {modes:?}");
     }
-    // Issue 19's figures agree with the transitions they come from.
+    // The hand-loss count agrees with the transitions it comes from (HA left on HandLost or
+    // LookOver).
     let losses = summary["transitions"]
         .as_array()
         .unwrap()
@@ -173,8 +175,8 @@ fn layout_names_only_what_the_recording_holds(mcap_path: &std::path::Path) {
     );
 }
 
-/// Issue 17: hole 6 holds a screw before the start, and hole 4 gets one while the arm works at
-/// the far end of the grid; both are served, with the rest of the script.
+/// Screws already in place: hole 6 holds a screw before the start, and hole 4 gets one while
+/// the arm works at the far end of the grid; both are served, with the rest of the script.
 #[test]
 fn screws_the_camera_did_not_see_go_in_are_served() {
     let iso = Isolation::new("inplace");
@@ -203,7 +205,7 @@ fn screws_the_camera_did_not_see_go_in_are_served() {
     assert!(run.status.success(), "cell run exited with {}", run.status);
 }
 
-/// Issue 19: with a noisy skeleton, each next screw goes in less than 3 s after the previous
+/// With a noisy skeleton, each next screw goes in less than 3 s after the previous
 /// one was touched, more than two pitches away, while the arm tightens; the hand has left when
 /// CT ends, so the look-over brings the camera to it. (With `look_over_s = 0` no transition
 /// is a look-over, and the second screw waits in Halt until the hand comes back.)

@@ -1,5 +1,5 @@
-//! Issue 6: `kill -9` of cell-camera while the arm is in SA. The controller fault-halts within
-//! the image staleness budget plus one tick (measured from the last hole table, on the
+//! A dead camera: `kill -9` of cell-camera while the arm is in SA. The controller fault-halts
+//! within the image staleness budget plus one tick (measured from the last hole table, on the
 //! controller's own clock), brings the arm to standstill within the jerk-limited stop time with
 //! no collision, and once the launcher has restarted the camera and `cell rearm` is given, the
 //! run completes.

@@ -1,7 +1,8 @@
-//! Issue 8, the other direction: a killed controller leaves the robot side's own watchdog to
-//! stop the arm (LINK_LOST, standstill); a killed world_sim makes the controller fault-halt
-//! (its robot state goes stale). The test plays the supervisor and the Kinect, so the real
-//! `cell-controller` and `cell-world-sim` move the arm in HA before the kill.
+//! Faults on the robot's side, the other direction from a dead sensor: a killed controller
+//! leaves the robot side's own watchdog to stop the arm (LINK_LOST, standstill); a killed
+//! world_sim makes the controller fault-halt (its robot state goes stale). The test plays the
+//! supervisor and the Kinect, so the real `cell-controller` and `cell-world-sim` move the arm
+//! in HA before the kill.
 
 use cell_integration::{bin, retry_once_after_machine_stall, workspace, Attempt, Isolation, Proc};
 use cell_runtime::clock::monotonic_ns;
@@ -206,7 +207,7 @@ fn worst_step(commands: &[shared_types::samples::RobotCommand], period_s: f64) -
         .fold(0.0, f64::max)
 }
 
-/// Issue 18, path 2: world_sim frozen for 80 ms while the arm moves in HA. The controller
+/// A frozen robot state: world_sim frozen for 80 ms while the arm moves in HA. The controller
 /// latches `RobotStateStale`, and no halt command steps back to the old measurement: each
 /// step between commands stays within the velocity limit. (world_sim itself, resumed 80 ms
 /// behind the commands it was sent, clamps them and counts that: a robot frozen in place is
@@ -360,11 +361,11 @@ fn frozen_driver(case: &str, frozen_source: bool) -> Attempt<FrozenOutcome> {
     panic!("{case}: the controller never halted on the frozen state (frozen: {frozen_at:?})");
 }
 
-/// Issue 18, path 1: the test is the robot driver. It follows the commands, then keeps
-/// publishing with a moving sequence and publish time but (a) a source time that stands still,
-/// or (b) a fresh source time and a position that stands still while the commands move on.
-/// The controller latches `RobotStateStale` for (a) within the budget, `TrackingError` for
-/// (b) once the commands are further than the robot can lag.
+/// A driver that republishes a frozen state: the test is the robot driver. It follows the
+/// commands, then keeps publishing with a moving sequence and publish time but (a) a source
+/// time that stands still, or (b) a fresh source time and a position that stands still while
+/// the commands move on. The controller latches `RobotStateStale` for (a) within the budget,
+/// `TrackingError` for (b) once the commands are further than the robot can lag.
 #[test]
 fn a_driver_that_republishes_a_frozen_state_is_halted_in_real_time() {
     let config: CellConfig =

@@ -1,7 +1,7 @@
-//! Issue 17: every example in every binary's `--help` parses. Each example line is run with
-//! `--help` appended: clap reads every argument before it, so a value it cannot take (the
-//! old `cell render --q` list, say) fails, and nothing else runs. `cell`'s subcommands are
-//! checked in-process by `tools/cell`'s `every_help_example_parses`.
+//! Every example in every binary's `--help` parses, so that none a reader copies is stale.
+//! Each example line is run with `--help` appended: clap reads every argument before it, so a
+//! value it cannot take (the old `cell render --q` list, say) fails, and nothing else runs.
+//! `cell`'s subcommands are checked in-process by `tools/cell`'s `every_help_example_parses`.
 
 use cell_integration::bin;
 use std::process::Command;

@@ -1,6 +1,6 @@
-//! Issue 2: 1024x768 frames between two real processes at 30 Hz, with 0 lost and 0 corrupt;
-//! the publisher SIGKILLed and its death seen within 100 ms; the publisher restarted with no
-//! manual cleanup, and frames flowing again.
+//! Camera frames over IPC: 1024x768 frames between two real processes at 30 Hz, with 0 lost
+//! and 0 corrupt; the publisher SIGKILLed and its death seen within 100 ms; the publisher
+//! restarted with no manual cleanup, and frames flowing again.
 
 use cell_integration::{bin, event, workspace, Isolation, Proc};
 use cell_runtime::clock::monotonic_ns;

@@ -1,4 +1,4 @@
-//! Issue 4: the real `cell-kinect --source udp` publishes valid skeleton datagrams on
+//! The real `cell-kinect --source udp` publishes valid skeleton datagrams on
 //! kinect/skeleton, rejects malformed ones (garbage, unknown joint, NaN, wrong types,
 //! oversized) without dying, counts them, and refuses a port that is already taken.
 

@@ -1,4 +1,4 @@
-//! Issue 6: a loaded machine. The paper's experiment runs while a CPU-bound process spins
+//! A loaded machine. The paper's experiment runs while a CPU-bound process spins
 //! beside it (its own test binary, so no other cell shares the machine). The controller's loop
 //! statistics must show no fault halt, a 1 kHz rate and overruns under 1 % of the ticks; the
 //! hog must really have taken CPU, or the test proves nothing.

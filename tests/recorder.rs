@@ -1,4 +1,4 @@
-//! The recorder end to end (issue 7): a synthetic run published through cell_runtime, tapped
+//! The recorder end to end: a synthetic run published through cell_runtime, tapped
 //! in-process into MCAP, read back with the `mcap` crate (CRCs on); Foxglove messages checked
 //! against the official JSON Schemas; chunk flushes while running; truncated and corrupt files
 //! (plotted up to the cut, or refused with the file's name, never a panic);
@@ -384,7 +384,7 @@ fn a_synthetic_run_round_trips_through_mcap() {
     }
 }
 
-/// Issue 13: by default the camera frames are kept only as JPEG, and the reader gives them
+/// By default the camera frames are recorded only as JPEG, and the reader gives them
 /// back as camera/image: every frame taken, header and joints exact, pixels within JPEG's error.
 #[test]
 fn a_jpeg_only_recording_gives_back_every_camera_frame() {

@@ -1,14 +1,15 @@
-//! Issue 7: replaying a recorded run's perception (camera/image and kinect/skeleton) into a
+//! Replaying a recorded run's perception (camera/image and kinect/skeleton) into a
 //! cell without its camera and Kinect drives the real screw vision, supervisor and controller
 //! through the same sequence of SA and CT transitions, screw by screw, as the recorded run.
 //! The recorded run is the shared three_screws run (`cell_integration::shared_run`). Both
 //! cells run on simulated time; the replayed one is paced to the wall (`--pace
 //! realtime`), as the replay is.
 //!
-//! Issue 13: the recording it replays holds the camera as JPEG only (`cell run`'s default).
+//! The recording it replays holds the camera as JPEG only (`cell run`'s default).
 //!
-//! Issue 18, path 6: that cell was started for replay (`controller.accept_replayed_input`).
-//! The same replay into a cell that was not latches `ReplayedInput` and never leaves Halt.
+//! Replayed samples are refused unless asked for: that cell was started for replay
+//! (`controller.accept_replayed_input`). The same replay into a cell that was not latches
+//! `ReplayedInput` and never leaves Halt.
 
 use cell_integration::{bin, recorded_three_screws, workspace, Isolation, Proc};
 use std::path::Path;
@@ -94,7 +95,7 @@ fn replayed_duration(original: &serde_json::Value) -> String {
 #[ignore = "long tier: a full-length real-time run; the fast tier replays into a cell in the refusal test below and with the recorded spacing in recorder.rs"]
 fn replayed_perception_reproduces_the_mode_sequence_in_real_time() {
     let (original, mcap) = recorded();
-    // Issue 13: the replay works from what `cell run` keeps by default, JPEG frames only.
+    // The replay works from what `cell run` keeps by default, JPEG frames only.
     let bytes = std::fs::read(&mcap).unwrap();
     let channels = mcap::Summary::read(&bytes).unwrap().unwrap().channels;
     let camera: Vec<(&str, &str)> = channels

@@ -1,5 +1,5 @@
-//! Issue 18, path 5: a recording can never re-arm a cell, and streams that move the arm are
-//! not replayed into an armed cell unless asked for explicitly.
+//! Protection against replayed data: a recording can never re-arm a cell, and streams that
+//! move the arm are not replayed into an armed cell unless asked for explicitly.
 
 use cell_integration::{bin, shipped_config, start_scenario, Isolation};
 use std::process::Command;

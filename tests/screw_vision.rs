@@ -1,4 +1,4 @@
-//! Issue 5: the real `cell-screw-vision` turns rendered camera frames into the hole table, and a
+//! The real `cell-screw-vision` turns rendered camera frames into the hole table, and a
 //! frame with a wrong size or a NaN q is rejected while the process keeps running.
 
 use cell_camera::scene::{reference_scenario, truth_from_scenario};

@@ -1,9 +1,10 @@
-//! Issue 14, the stuck sensor: in SA the camera stays alive and keeps publishing, but every
-//! frame is one it captured before (`cell-camera --stuck-on-sigusr1`, SIGUSR1). Screw vision
-//! keeps publishing fresh tables of that old image, so only the age of the data behind them
-//! (their source time, the image's capture time) shows the fault. On simulated time the
-//! controller fault-halts with VisionStale once that data is older than the vision/screws
-//! data-age budget of the stream table, within one tick, and the arm comes to rest with no collision.
+//! The stuck sensor, one of the fault campaign's kinds (`cell chaos`): in SA the camera stays
+//! alive and keeps publishing, but every frame is one it captured before (`cell-camera
+//! --stuck-on-sigusr1`, SIGUSR1). Screw vision keeps publishing fresh tables of that old image,
+//! so only the age of the data behind them (their source time, the image's capture time) shows
+//! the fault. On simulated time the controller fault-halts with VisionStale once that data is
+//! older than the vision/screws data-age budget of the stream table, within one tick, and the
+//! arm comes to rest with no collision.
 
 use cell_integration::{shipped_config, signal_camera_in_sa, Isolation};
 use cell_recorder::read::{decode, for_each_raw};

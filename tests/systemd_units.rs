@@ -90,8 +90,8 @@ fn the_units_keep_the_safety_contract() {
         let used = controller.lines().any(|l| l.starts_with(forbidden));
         assert!(!used, "controller must not use {forbidden}");
     }
-    // The bridge is optional (issue 16): outside the target's set, and nothing of the RT
-    // path waits for it.
+    // The bridge (streams across hosts) is optional: outside the target's set, and nothing
+    // of the RT path waits for it.
     let target = unit(root.path(), "robotcell.target");
     assert!(!target.contains("robotcell-bridge"), "{target}");
     assert!(

@@ -1,5 +1,5 @@
-//! Issue 15: `cell top` against a running simulated cell (paced to the wall, so the cell's
-//! rates are its own and a kill lands in a known mode).
+//! `cell top`, the live terminal monitor, against a running simulated cell (paced to the
+//! wall, so the cell's rates are its own and a kill lands in a known mode).
 //! - `cell top --once --json` sees every stream of the table at its rate, within 20 %; after
 //!   the camera is killed, camera/image's publisher is dead and vision/screws over budget.
 //! - The terminal UI, driven in tmux: started before the cell it says it is waiting, picks

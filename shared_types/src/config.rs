@@ -719,7 +719,7 @@ pub struct CellConfig {
 /// by several pixels.
 pub const JPEG_QUALITY: std::ops::RangeInclusive<u8> = 30..=100;
 
-/// `[recorder]`: how `cell tap` records (issue 13).
+/// `[recorder]`: how `cell tap` records: the camera frames' JPEG quality and the black box.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RecorderConfig {
@@ -768,7 +768,7 @@ impl CheckConfig for RecorderConfig {
 }
 
 /// `[bridge]`: what `cell-bridge` carries between this host's shared memory and Zenoh
-/// (issue 16). Absent, the bridge has nothing to do and the rest of the cell never reads it.
+/// for other hosts. Absent, the bridge has nothing to do and the rest of the cell never reads it.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BridgeConfig {

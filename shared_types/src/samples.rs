@@ -738,7 +738,7 @@ impl_payload!(WorldTruth);
 
 impl WorldTruth {
     /// The tool tip's offset from `hole`'s centre in the flank plane, along base x and z [m]
-    /// (the flank's normal is base y in every scenario): issue 20's lateral offset.
+    /// (the flank's normal is base y in every scenario): the touch's lateral offset.
     pub fn tip_offset_in_flank(&self, hole: &TruthHole) -> [f64; 2] {
         [
             self.tool_tip[0] - hole.position[0],
@@ -917,7 +917,8 @@ mod tests {
         for refusal in RtRefusal::ALL {
             assert_eq!(RtRefusal::from_wire(refusal as u32), Some(refusal));
             assert_eq!(refusal.remedy().is_empty(), refusal == RtRefusal::None);
-            // A remedy fits a journal line and `cell top`'s panel (README, "The real-time host").
+            // A remedy fits a journal line and `cell top`'s panel
+            // (docs/src/deploying/realtime-host.md).
             assert!(
                 refusal.remedy().len() <= 140,
                 "{refusal:?}: {}",

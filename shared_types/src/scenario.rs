@@ -227,7 +227,7 @@ pub enum GlitchPattern {
 }
 
 /// `[kinect_glitch]` (optional): bad skeleton input on purpose, on top of `[noise]`, to show
-/// what the arm does with it (issue 19's bad input). Draws nothing from the seed, so a run
+/// what the arm does with it. Draws nothing from the seed, so a run
 /// with a glitch meets the same noise as the run without.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]

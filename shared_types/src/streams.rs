@@ -1,9 +1,10 @@
 //! The stream table: the one place that names every stream (DESIGN section 1).
 //!
-//! Ports, staleness budgets, the recorder's channel list, `cell check` and the README's table
-//! all come from [`STREAMS`]; nobody writes a service name by hand. A typed handle such as
-//! [`ROBOT_STATE`] carries the payload type along with its spec, so a process writes
-//! `node.subscribe(&streams::ROBOT_STATE)` and cannot get the type wrong.
+//! Ports, staleness budgets, the recorder's channel list, `cell check` and the book's stream
+//! table (docs/src/reference/streams.md) all come from [`STREAMS`]; nobody writes a service
+//! name by hand. A typed handle such as [`ROBOT_STATE`] carries the payload type along with
+//! its spec, so a process writes `node.subscribe(&streams::ROBOT_STATE)` and cannot get the
+//! type wrong.
 //!
 //! The budgets here are defaults; `deploy/config/cell.toml` may tune them per stream name.
 
@@ -52,7 +53,7 @@ pub struct StreamSpec {
     /// Default data-age budget [ms]: how old the data behind the newest sample (now minus its
     /// `source_time_ns`) may be before the stream counts as stale, beside the staleness
     /// budget on its publish time. `None` where the source time is the publish time, or no
-    /// reader halts. A stuck sensor behind a live publisher trips it (issue 14).
+    /// reader halts. A stuck sensor behind a live publisher trips it.
     pub data_age_budget_ms: Option<f64>,
     /// Whether each sample also fires the paired event service, for readers that sleep until
     /// data arrives. 1 kHz streams do not: their readers run on their own clocks, and the
@@ -148,13 +149,14 @@ macro_rules! spec {
 }
 
 // Budgets: DESIGN section 1 and NOTES section 6, set from gaps measured on a loaded 2-core VM
-// (the whole simulated cell plus the tap; README, "Budgets"): robot/state's worst gap was
-// 12.5 ms (SCHED_FIFO publisher), supervisor/mode's 54.5 ms, vision/screws' 85 ms and
-// kinect/skeleton's 71 ms (SCHED_OTHER publishers). Each default is about twice the worst gap
-// or more; a PREEMPT_RT cell PC may tune them down in cell.toml.
-// Data-age budgets (now minus the sensor's capture time, issue 14) are about twice the worst
+// (the whole simulated cell plus the tap; docs/src/design-notes.md, "how the budgets were
+// chosen"): robot/state's worst gap was 12.5 ms (SCHED_FIFO publisher), supervisor/mode's
+// 54.5 ms, vision/screws' 85 ms and kinect/skeleton's 71 ms (SCHED_OTHER publishers). Each
+// default is about twice the worst gap or more; a PREEMPT_RT cell PC may tune them down in
+// cell.toml.
+// Data-age budgets (now minus the sensor's capture time) are about twice the worst
 // data age a reader met just before the next sample arrived, in a real-time run of the cell
-// with the tap (README, "Budgets"): robot/state 10.9 ms, kinect/skeleton 117.3 ms (the
+// with the tap (the same design note): robot/state 10.9 ms, kinect/skeleton 117.3 ms (the
 // Kinect's own 50 ms latency included), vision/screws 91.5 ms (exposure, read-out and
 // processing included); never below the staleness budget.
 const DATA_AGE_ROBOT_STATE_MS: Option<f64> = Some(40.0);
@@ -238,7 +240,8 @@ fn criticality_cell(c: Criticality) -> String {
     }
 }
 
-/// The table as Markdown, as `cell check` prints it and the README embeds it.
+/// The table as Markdown, as `cell check` prints it and the book's stream table
+/// (docs/src/reference/streams.md) embeds it.
 pub fn markdown_table() -> String {
     let mut out = String::from(
         "| stream | payload | bytes | publisher | rate (Hz) | read by | staleness budget (ms) | data-age budget (ms) | halts the controller |\n\

@@ -123,7 +123,7 @@ impl Container {
                 "--keep-unit",
                 "--console=pipe",
                 // nspawn drops CAP_IPC_LOCK (and filters mlock); the controller's unit
-                // needs it to lock its memory (README, "The real-time host").
+                // needs it to lock its memory (docs/src/deploying/realtime-host.md).
                 "--capability=CAP_IPC_LOCK",
                 "-b",
                 "-D",

@@ -538,7 +538,7 @@ pub fn retry_once_after_machine_stall<T>(
 }
 
 /// Two "hosts" on this machine, each its own iceoryx2 root and prefix, joined by their
-/// bridges over loopback (issue 16).
+/// bridges over Zenoh on loopback: streams across hosts, without a second machine.
 pub mod hosts {
     use shared_types::config::BridgeConfig;
     use std::path::{Path, PathBuf};

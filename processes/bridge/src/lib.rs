@@ -1,5 +1,5 @@
 //! cell-bridge: carries rows of the stream table between this host's iceoryx2 and Zenoh, so
-//! a Kinect PC, a remote recorder or a line supervisor can join a cell (issue 16).
+//! a Kinect PC, a remote recorder or a line supervisor can join a cell from another host.
 //!
 //! - [`wire`]: what travels on a route's key, and what the receiving side refuses.
 //! - [`offset`]: the clock offset to the exporting peer, measured by round trips.

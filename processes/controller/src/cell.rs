@@ -90,7 +90,7 @@ pub struct CriticalCounts {
     pub restarts: u64,
     /// The same on vision/screws and kinect/skeleton: latched only while the mode asked for
     /// needs the stream (a screw vision restarted in HA is adopted, counted, and the cell
-    /// goes on, issue 14).
+    /// goes on: a stream the mode does not need never halts it).
     pub screws_restarts: u64,
     /// See `screws_restarts`.
     pub skeleton_restarts: u64,

@@ -43,7 +43,7 @@ impl Shutdown {
     }
 }
 
-/// The stuck-sensor fault switch of a sensor process (`--stuck-on-sigusr1`, issue 14): each
+/// The stuck-sensor fault switch of a sensor process (`--stuck-on-sigusr1`, for `cell chaos`): each
 /// SIGUSR1 turns it over. While stuck, the process stays alive and keeps publishing, but only
 /// the data it held when it got stuck, with that data's capture time.
 #[derive(Debug)]

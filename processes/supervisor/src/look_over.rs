@@ -1,4 +1,4 @@
-//! Looking over where the operator worked (issue 19): the paper assumes the camera watches the
+//! Looking over where the operator worked: the paper assumes the camera watches the
 //! hand's hole, which fails when the operator inserts a screw while the arm is busy elsewhere
 //! (SA, CT) or while it lags a noisy hand. Such a screw would never be seen.
 //!

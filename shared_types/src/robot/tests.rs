@@ -8,7 +8,7 @@ use proptest::prelude::*;
 /// Central differences with step H have truncation error <= H^2/6 max|f'''|. Link positions are
 /// sums of sines and cosines of q scaled by the reach (< 1.3 m), so |f'''| < 1.3 m and the
 /// truncation is < 3e-11; rounding adds eps |f| / H < 3e-11. 1e-8 leaves a wide margin and
-/// still sits two decades under the 1e-6 the issue asks for.
+/// still sits two decades under a 1e-6 tolerance.
 const H: f64 = 1e-5;
 const FD_TOL: f64 = 1e-8;
 

@@ -1,4 +1,4 @@
-//! `cell bench bridge`: the latency a cell-bridge hop adds (issue 16), beside local iceoryx2,
+//! `cell bench bridge`: the latency a cell-bridge hop adds, beside local iceoryx2,
 //! in one run.
 //!
 //! Two "hosts" on this machine: two iceoryx2 roots and prefixes, one `cell-bridge` each, Zenoh

@@ -1,5 +1,5 @@
-//! `cell bench control`: the cost of the control path (medians), against the goals of
-//! issue 3 (FK + Jacobian at or under 0.4 us, an SA step at or under 5 us).
+//! `cell bench control`: the cost of the control path (medians), against its goals
+//! (FK + Jacobian at or under 0.4 us, an SA step at or under 5 us).
 
 use anyhow::Result;
 

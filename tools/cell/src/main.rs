@@ -191,7 +191,7 @@ mod help_examples {
         }
     }
 
-    /// Issue 17: `cell render`'s own example did not parse. Every example parses now.
+    /// Every example parses (was: `cell render`'s own example did not parse).
     #[test]
     fn every_help_example_parses() {
         let mut all = Vec::new();

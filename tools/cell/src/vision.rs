@@ -181,7 +181,7 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
     let mut tightened = cell_vision_eval::recording::RecordedTightened::default();
     let mut image: Box<CameraImage> = bytemuck::zeroed_box();
     let mut jpeg = args.jpeg_quality.map(cell_recorder::jpeg::JpegEncoder::new);
-    // The run as `cell run` saw it, for issue 19's counts: times from the first sample.
+    // The run as `cell run` saw it, for the hand counts: times from the first sample.
     let mut log: Option<RunLog> = None;
     let mut last_ns = 0;
     let quiet = &mut |_: String| {};
@@ -239,7 +239,7 @@ pub fn eval_recording(args: EvalRecordingArgs) -> Result<i32> {
         eprintln!("eval recording: warning: {}: {t}", args.mcap.display());
     }
     let e = score.finish();
-    // Issue 19's hand counts and issue 20's touch offsets, as `summary.json` has them.
+    // The hand counts and the touch offsets, as `summary.json` has them.
     let run_figures = log.map(|run| {
         let end_s = last_ns.saturating_sub(run.t0_ns()) as f64 / 1e9;
         (HandCounts::of(&run, end_s), TouchOffsets::of(&run.touches))

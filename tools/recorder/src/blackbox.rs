@@ -1,4 +1,4 @@
-//! The black box (issue 13): the tap keeps the last seconds of every stream in memory, raw
+//! The black box: the tap keeps the last seconds of every stream in memory, raw
 //! camera frames included, and at every fault halt writes them out with the seconds after it.
 //!
 //! - A [`Ring`] per window holds each stream's newest samples in slots allocated once. Its

@@ -1,7 +1,7 @@
-//! The camera's frames as JPEG, through OpenCV's `imencode` and `imdecode` (issue 13): a
+//! The camera's frames as JPEG, through OpenCV's `imencode` and `imdecode`: a
 //! rendered 1024x768 mono8 frame with its sensor noise is about 60 KB at quality 75 against
-//! 786 KB raw, and screw vision finds the same insertions on the decoded frame (README,
-//! "Recordings").
+//! 786 KB raw, and screw vision finds the same insertions on the decoded frame
+//! (docs/src/design-notes.md, "JPEG in recordings").
 
 use opencv::core::{Mat, Vector};
 use opencv::imgcodecs::{self, IMREAD_GRAYSCALE, IMWRITE_JPEG_QUALITY};

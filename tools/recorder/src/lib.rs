@@ -1,5 +1,5 @@
 //! `cell_recorder`: record every stream of the cell into MCAP, draw the paper's Fig. 3 from a
-//! recording, and replay recordings into a cell (issue 7).
+//! recording, and replay recordings into a cell.
 //!
 //! - [`tap`]: `cell tap`, a nice-10 process subscribing to every stream of
 //!   `shared_types::streams::STREAMS` through one generic [`channels::Channel`] per payload;

@@ -1,5 +1,5 @@
 //! What happened during a run, as marks on a time axis: fault halts with their reason,
-//! re-arms and screw touches (issue 13). Fig. 3 and `cell eval recording`'s timeline draw
+//! re-arms and screw touches. Fig. 3 and `cell eval recording`'s timeline draw
 //! the same marks, from the same recorded samples.
 
 use plotters::coord::types::RangedCoordf64;

@@ -3,7 +3,7 @@
 //! for HA, SA and CT and the screw's hole (vision's, `hole 2`) on each SA/CT band, and the run's
 //! fault halts (red, with their reason), re-arms (green) and touches (triangles). A recording of
 //! the simulated cell also gets a scatter of where the tool met each screw (world/truth's tool
-//! tip minus the hole centre in the flank plane, issue 20).
+//! tip minus the hole centre in the flank plane).
 
 use crate::marks::{draw_marks, Mark, MarkKind, Marks};
 use crate::read::{decode, for_each_raw_readable, require_streams, RecordingReadError, Truncation};
@@ -436,7 +436,7 @@ fn legend_strip<DB: DrawingBackend>(
     Ok(())
 }
 
-/// The circle drawn around the holes [mm]: issue 20's accuracy goal.
+/// The circle drawn around the holes [mm]: the accuracy goal every touch must meet.
 const OFFSET_CIRCLE_MM: f64 = 0.5;
 
 /// One group of touches in an offsets scatter: a legend name, a colour, and each touch's

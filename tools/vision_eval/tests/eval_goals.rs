@@ -1,7 +1,7 @@
-//! The labelled dataset meets the goals of issue 5 on a small run (six scenes: nominal, noisy,
+//! The labelled dataset meets screw vision's goals on a small run (six scenes: nominal, noisy,
 //! dim, calibration error, tool in view, fast and near): recall >= 99 %, screws that go in
 //! under the camera's eyes found within 2 frames, no false insertion, p99 position error
-//! <= 2 mm with true calibration; and those of issue 17 for screws the camera did not see go
+//! <= 2 mm with true calibration; and those for screws the camera did not see go
 //! in. `cell eval vision` runs the full dataset (900 frames and more).
 
 use cell_vision_eval::{eval_vision, EvalOptions, InsertionCase};

@@ -1,4 +1,4 @@
-//! Issue 18, path 1: a robot state that keeps arriving with fresh publish times but a source
+//! Frozen inputs: a robot state that keeps arriving with fresh publish times but a source
 //! time that no longer moves (a driver republishing its last measurement) is stale, and the
 //! controller latches `RobotStateStale` within the budget, through the real ports.
 
@@ -227,7 +227,7 @@ fn a_restarted_skeleton_publisher_latches() {
     assert_eq!(a.cell.latch(), Some(HaltReason::PublisherRestarted));
 }
 
-/// Issue 14, the stuck Kinect: in HA the skeleton keeps arriving, fresh on the wire, but its
+/// The stuck Kinect: in HA the skeleton keeps arriving, fresh on the wire, but its
 /// capture time stands still (a driver republishing its last frame). Once that data is older
 /// than the skeleton budget the controller latches KinectStale, as it would for a dead Kinect.
 #[test]

@@ -1,4 +1,4 @@
-//! Random cells for the accuracy bench (issue 20): cells nobody tuned for.
+//! Random cells for the accuracy bench (`cell eval accuracy`): cells nobody tuned for.
 //!
 //! Each cell draws its flank distance, hole grid, screw order and timing, operator, Kinect and
 //! camera noise, lighting and calibration errors from ranges that span the shipped scenarios

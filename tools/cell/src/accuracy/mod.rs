@@ -1,4 +1,4 @@
-//! `cell eval accuracy`: where the tool lands on cells nobody tuned for (issue 20).
+//! `cell eval accuracy`: where the tool lands on cells nobody tuned for.
 //!
 //! It generates N random cells ([`cells`]), calibrates `[tightening] approach` (E,sa_T_E*,
 //! eq. 26) on those whose true camera mount differs from the config's, as the paper did, runs
@@ -20,7 +20,7 @@ use serde::Serialize;
 use shared_types::config::CellConfig;
 use std::path::{Path, PathBuf};
 
-/// The accuracy goals of issue 20 [mm]: every offset within the first, the mean vector
+/// The accuracy goals for the touch offsets [mm]: every offset within the first, the mean vector
 /// within the second.
 pub const GOAL_MAX_MM: f64 = 0.5;
 /// See [`GOAL_MAX_MM`].

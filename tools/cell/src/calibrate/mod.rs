@@ -2,12 +2,12 @@
 //! ends to the pose that puts the tool on the screw, the way an operator teaches it on a real
 //! cell: run SA onto a screw, then jog the tool onto the screw and record the difference. It
 //! teaches on several screws and keeps the mean, since where SA ends scatters from screw to
-//! screw (README, "Touch calibration").
+//! screw (docs/src/calibration.md).
 //!
 //! In simulation world/truth stands in for the operator's eyes (the screw's true position);
 //! the controller itself never reads truth. On a real cell: run SA, jog the arm in T1 until
 //! the bit seats on the screw, and put the flange translation between the two poses, in the
-//! SA-end flange frame, into `[tightening] approach` (README, "Touch calibration").
+//! SA-end flange frame, into `[tightening] approach` (docs/src/calibration.md).
 
 mod hand_eye;
 mod sighting;
@@ -49,7 +49,7 @@ pub struct CalibrateArgs {
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
     screws: u32,
     /// First fit the camera mount E_T_C to the holes seen along a run (hand-eye), then
-    /// teach the approach with it (README, "Touch calibration").
+    /// teach the approach with it (docs/src/calibration.md).
     #[arg(long)]
     camera_mount: bool,
     /// Fit and write only the camera mount, keeping the config's approach.

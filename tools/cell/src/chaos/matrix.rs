@@ -1,7 +1,7 @@
-//! The fault matrix of `cell chaos` (issue 14): target x kind x mode, which cells can be
+//! The fault matrix of `cell chaos`: target x kind x mode, which cells can be
 //! reached, what each must show, and the draw that covers every cell before repeating one.
 //! Pure logic: the expected outcome comes from the stream table's criticality and the
-//! controller's contract (README, "Safety contract as built"), never from a list of cases.
+//! controller's contract (docs/src/concepts/safety-contract.md), never from a list of cases.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -147,8 +147,8 @@ pub fn halting_modes(target: Target, kind: Kind) -> impl Iterator<Item = Mode> {
         .filter(move |m| expected(target, kind, *m) == Expect::Halt)
 }
 
-/// The matrix as the README lists it: each target and kind, the modes where it must halt,
-/// or why it is not injected (`cell chaos --print-matrix`).
+/// The matrix as the book lists it (docs/src/safety/fault-campaign.md): each target and
+/// kind, the modes where it must halt, or why it is not injected (`cell chaos --print-matrix`).
 pub fn markdown() -> String {
     let mut out =
         String::from("| target | fault | must halt in | must not halt in |\n|---|---|---|---|\n");

@@ -1,5 +1,5 @@
-//! `cell chaos`: a stratified fault-injection campaign on the running simulated cell (issue
-//! 14), producing safety and availability evidence.
+//! `cell chaos`: a stratified fault-injection campaign on the running simulated cell,
+//! producing safety and availability evidence.
 //!
 //! The matrix ([`matrix`]) is target x kind x mode. The campaign watches the mode the cell is
 //! in and injects, there, a fault of a cell of the matrix drawn least so far, so every cell is
@@ -290,7 +290,7 @@ impl Driver<'_> {
     }
 
     /// A replayed sample taints every process that took it: all it publishes is marked
-    /// replayed until it restarts (issue 18). As an operator would, restart those readers
+    /// replayed until it restarts. As an operator would, restart those readers
     /// of `stream` (SIGTERM; the launcher starts them again), not the controller.
     fn restart_tainted(&mut self, stream: &StreamSpec) {
         for reader in stream.readers.iter().filter(|r| **r != "controller") {

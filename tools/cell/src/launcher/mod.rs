@@ -54,7 +54,7 @@ pub struct RunArgs {
     #[arg(long)]
     no_arm: bool,
     /// Do not record the streams to DIR/cell.mcap (and draw no DIR/figure3.png), and keep
-    /// no black box (DIR/blackbox/, a file per fault halt: README, "Recordings").
+    /// no black box (DIR/blackbox/, a file per fault halt: docs/src/operating/recordings.md).
     #[arg(long)]
     no_tap: bool,
     /// Record the camera frames raw as well as JPEG (about 1 GB a minute; see `cell tap

@@ -1,4 +1,4 @@
-//! How the arm moved while HA followed the hand (issue 19's bad input), from world/truth's
+//! How the arm moved while HA followed the hand, from world/truth's
 //! tool tip and hand and supervisor/mode's HA target: the tool's path, how often it turned
 //! back, and how far HA's target strayed from the true hand.
 //!
@@ -11,7 +11,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 /// The window over which the tool's direction is judged [s]: a tenth of a second, shorter
-/// than the stutter issue 19 describes (HA episodes of 0.02 to 0.5 s) and longer than a
+/// than the stop-and-go of a noisy hand (HA episodes of 0.02 to 0.5 s) and longer than a
 /// tick of any stream.
 pub const WINDOW_S: f64 = 0.1;
 /// The least displacement in a window that has a direction [m] (5 mm/s): below it the tool

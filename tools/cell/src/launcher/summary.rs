@@ -54,7 +54,7 @@ pub struct Wall {
     pub participants: Vec<ParticipantWall>,
 }
 
-/// How the cell followed the hand: issue 19's stop-and-go.
+/// How the cell followed the hand: its HA episodes (a noisy hand makes them many and short).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct HandEpisodes {
     /// HA episodes (an episode still open at the end counts to the end).
@@ -102,7 +102,7 @@ pub fn hand_losses(transitions: &[Transition]) -> usize {
         .count()
 }
 
-/// How the cell followed the hand and whether it left screws behind (issue 19), the same
+/// How the cell followed the hand and whether it left screws behind, the same
 /// for `summary.json` and `cell eval recording`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct HandCounts {
@@ -128,7 +128,7 @@ impl HandCounts {
     }
 }
 
-/// Where the tool met the screws (issue 20), the same for `summary.json` and
+/// Where the tool met the screws, the same for `summary.json` and
 /// `cell eval recording`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TouchOffsets {
@@ -197,7 +197,7 @@ pub struct Summary {
     pub screws_total: usize,
     /// Screws touched.
     pub screws_touched: usize,
-    /// Issue 19's counts.
+    /// How the cell followed the hand, and the screws it missed.
     #[serde(flatten)]
     pub hand: HandCounts,
     /// Collisions.

@@ -1,4 +1,4 @@
-//! `cell top`: a live monitor of a running cell in the terminal (issue 15). It attaches as a
+//! `cell top`: a live monitor of a running cell in the terminal. It attaches as a
 //! read-only subscriber in the tool slots the stream table reserves, on the cell's own clock,
 //! and shows every stream's liveness, rate and age against its budget, the controller and
 //! its latch, the screw table and the cell's processes.

@@ -21,7 +21,7 @@ pub enum AgeLevel {
 }
 
 /// Judges `age_ns` against `budget_ns`: green up to half the budget, yellow up to it, red
-/// beyond (issue 15).
+/// beyond: yellow warns before a stream goes stale.
 pub fn age_level(age_ns: u64, budget_ns: Option<u64>) -> AgeLevel {
     match budget_ns {
         None => AgeLevel::Unjudged,

@@ -17,8 +17,7 @@ use shared_types::samples::*;
 use shared_types::streams::{self, Stream, StreamSpec};
 use std::collections::VecDeque;
 
-/// Rates and compute percentiles are taken over this much cell time (issue 15: "the last
-/// second").
+/// Rates and compute percentiles are taken over this much cell time: the last second.
 pub const WINDOW_NS: u64 = 1_000_000_000;
 
 /// One stream: an every-sample reader (so no sample is held, and a big frame is never
