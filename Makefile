@@ -5,6 +5,7 @@
 #   make deb         the Debian package, target/debian/robotcell_VERSION_amd64.deb
 #   make bench       the benchmarks (criterion and `cell bench`), on release binaries
 #   make lint        cargo fmt --check and clippy -D warnings
+#   make docs        the book (docs/, mdBook) in target/book, its command-line reference rewritten
 #
 # The demo and both tiers share one build: the `checked` profile (release optimisation with
 # debug assertions and overflow checks, Cargo.toml), in target/checked.
@@ -14,7 +15,7 @@ PROFILE := checked
 BIN := target/$(PROFILE)
 RELEASE := target/release
 
-.PHONY: deps build build-release test test-long demo bench lint fmt-check clippy deb
+.PHONY: deps build build-release test test-long demo bench lint fmt-check clippy deb docs
 
 deps:
 	@./tools/install-deps.sh
@@ -36,7 +37,7 @@ deb: build-release
 	./tools/make-deb.sh release
 
 # A tier is a choice of tests, never a looser assertion: the long tier is the tests marked
-# #[ignore = "long tier: ..."] (README, "Tests").
+# #[ignore = "long tier: ..."] (docs/src/development/tests.md).
 test: build
 	ROBOTCELL_BIN_DIR=$(CURDIR)/$(BIN) ./tools/test-tier.sh fast
 
@@ -49,6 +50,19 @@ test-long: build
 demo: build
 	$(BIN)/cell check deploy/config/cell.toml deploy/scenarios/*.toml
 	$(BIN)/cell run --scenario deploy/scenarios/three_screws.toml --out out/three_screws
+
+# The book: each binary rewrites its command-line reference page from its clap definitions
+# (`--help-markdown`, beside the man pages), then mdBook builds target/book and fails on a
+# warning. tests/docs.rs checks the pages against the code and every link.
+MDBOOK := target/tools/bin/mdbook
+CLI_BINARIES := cell cell-controller cell-supervisor cell-screw-vision cell-camera cell-kinect cell-world-sim cell-bridge
+
+docs: build
+	@./tools/install-deps.sh docs
+	@for b in $(CLI_BINARIES); do $(BIN)/$$b --help-markdown > docs/src/reference/cli/$$b.md || exit 1; done
+	@$(MDBOOK) build docs > target/mdbook.log 2>&1; status=$$?; cat target/mdbook.log; \
+	    [ $$status -eq 0 ] && ! grep -qE '\b(WARN|ERROR)\b' target/mdbook.log
+	@echo "make docs: the book is in target/book/index.html"
 
 bench: build-release
 	$(RELEASE)/cell bench ipc --json

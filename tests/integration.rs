@@ -1,6 +1,6 @@
 //! The integration tests: each module runs the real robotcell binaries (`cell_integration`'s
-//! helpers start them in their own iceoryx2 root and prefix). The README's "Tests" section
-//! says which tier each module belongs to.
+//! helpers start them in their own iceoryx2 root and prefix). The tier each module belongs to
+//! is listed in docs/src/development/tests.md.
 
 mod accuracy;
 mod bad_skeleton;
@@ -14,6 +14,7 @@ mod chaos;
 mod chaos_realtime;
 mod check_config;
 mod dead_input;
+mod docs;
 mod experiment;
 mod fault_camera;
 mod fault_robot_side;
@@ -23,7 +24,6 @@ mod kinect_udp;
 mod launcher;
 mod loaded_machine;
 mod logs;
-mod readme;
 mod recorder;
 mod replay_modes;
 mod safety_paths;

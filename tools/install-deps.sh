@@ -10,6 +10,7 @@
 set -euo pipefail
 
 missing=()
+install_mdbook=0
 pkg-config --exists opencv4 2>/dev/null || missing+=(libopencv-dev)
 command -v clang >/dev/null 2>&1 || missing+=(clang)
 ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || missing+=(libclang-dev)
@@ -20,7 +21,8 @@ command -v python3 >/dev/null 2>&1 || missing+=(python3)
 python3 -c 'import ensurepip, venv' 2>/dev/null || missing+=(python3-venv)
 # `install-deps.sh deb`: what `make deb` needs besides the build (dpkg-shlibdeps computes the
 # package's Depends; lintian checks it). `install-deps.sh nspawn`: what the long tier's test
-# under a real systemd needs (a Debian 12 tree booted with systemd-nspawn).
+# under a real systemd needs (a Debian 12 tree booted with systemd-nspawn). `install-deps.sh
+# docs`: mdBook for `make docs`, from crates.io into target/tools (Debian 12 has no package).
 for group in "$@"; do
     case $group in
     deb)
@@ -32,8 +34,11 @@ for group in "$@"; do
         command -v systemd-nspawn >/dev/null 2>&1 || missing+=(systemd-container)
         command -v debootstrap >/dev/null 2>&1 || missing+=(debootstrap)
         ;;
+    docs)
+        install_mdbook=1
+        ;;
     *)
-        echo "install-deps: unknown group $group (deb, nspawn)" >&2
+        echo "install-deps: unknown group $group (deb, nspawn, docs)" >&2
         exit 2
         ;;
     esac
@@ -48,8 +53,20 @@ install_mcap() {
     "$pyenv/bin/python3" -m pip install --quiet --disable-pip-version-check mcap
 }
 
-if [ ${#missing[@]} -eq 0 ]; then
+# The version is pinned so the book builds the same everywhere.
+MDBOOK_VERSION=0.5.4
+install_tools() {
     install_mcap
+    [ "$install_mdbook" -eq 1 ] || return 0
+    if ! target/tools/bin/mdbook --version 2>/dev/null | grep -q "v$MDBOOK_VERSION"; then
+        echo "install-deps: installing mdBook $MDBOOK_VERSION in target/tools (a minute or two)"
+        cargo install --quiet --locked --no-default-features --version "$MDBOOK_VERSION" \
+            --root target/tools mdbook
+    fi
+}
+
+if [ ${#missing[@]} -eq 0 ]; then
+    install_tools
     exit 0
 fi
 echo "install-deps: installing ${missing[*]}"
@@ -60,4 +77,4 @@ fi
 export DEBIAN_FRONTEND=noninteractive
 $sudo apt-get update -qq
 $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-install_mcap
+install_tools

@@ -1,28 +1,36 @@
-//! Man pages from the clap definitions that `--help` prints, so the two never disagree. Every
-//! binary of the cell writes its own with `--man-pages DIR` (the Debian package ships them).
+//! Man pages and the book's command-line reference, from the clap definitions that `--help`
+//! prints, so the three never disagree. Every binary of the cell writes its own man pages with
+//! `--man-pages DIR` (the Debian package ships them) and its reference page with
+//! `--help-markdown` (`make docs` puts it in `docs/src/reference/cli/`).
 
 use std::ffi::OsStr;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// The first argument that asks a binary for its man pages instead of running it.
 pub const MAN_PAGES_FLAG: &str = "--man-pages";
 
-/// Parses the command line as `A`, or, when the first argument is [`MAN_PAGES_FLAG`] `DIR`,
+/// The first argument that asks a binary for its command-line reference, in Markdown, on
+/// stdout.
+pub const MARKDOWN_FLAG: &str = "--help-markdown";
+
+/// The width the reference's help text is wrapped at, whatever the terminal.
+const REFERENCE_WIDTH: usize = 100;
+
+/// Parses the command line as `A`; or, when the first argument is [`MAN_PAGES_FLAG`] `DIR`,
 /// writes `A`'s man pages to DIR (one per command and subcommand: `cell.1`, `cell-run.1`, ...),
-/// prints their paths and exits. Also returns the matches, for what every command shares
-/// (`--log-format`).
+/// prints their paths and exits; or, when it is [`MARKDOWN_FLAG`], prints `A`'s reference page
+/// and exits. Also returns the matches, for what every command shares (`--log-format`).
 pub fn parse_or_write_man_pages<A: clap::Parser>() -> (A, clap::ArgMatches) {
     let mut args = std::env::args_os().skip(1);
-    if args.next().as_deref() != Some(OsStr::new(MAN_PAGES_FLAG)) {
+    let first = args.next();
+    let asks = |flag: &str| first.as_deref() == Some(OsStr::new(flag));
+    if !asks(MAN_PAGES_FLAG) && !asks(MARKDOWN_FLAG) {
         let matches = A::command().get_matches();
         let parsed = A::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
         return (parsed, matches);
     }
-    let Some(dir) = args.next().map(PathBuf::from) else {
-        eprintln!("{MAN_PAGES_FLAG} needs the folder to write the pages to");
-        std::process::exit(2);
-    };
-    // The page is named for the binary (`cell-controller.1`), not the crate clap names it by.
+    // Pages are named for the binary (`cell-controller.1`), not the crate clap names it by.
     let binary = std::env::args_os()
         .next()
         .map(PathBuf::from)
@@ -32,6 +40,14 @@ pub fn parse_or_write_man_pages<A: clap::Parser>() -> (A, clap::ArgMatches) {
         // clap names commands by &'static str; this process exits once the pages are written.
         command = command.name(&*Box::leak(binary.into_boxed_str()));
     }
+    if asks(MARKDOWN_FLAG) {
+        print!("{}", markdown_reference(command));
+        std::process::exit(0)
+    }
+    let Some(dir) = args.next().map(PathBuf::from) else {
+        eprintln!("{MAN_PAGES_FLAG} needs the folder to write the pages to");
+        std::process::exit(2);
+    };
     match write_man_pages(command, &dir) {
         Ok(pages) => {
             for page in pages {
@@ -43,6 +59,42 @@ pub fn parse_or_write_man_pages<A: clap::Parser>() -> (A, clap::ArgMatches) {
             eprintln!("cannot write man pages to {}: {e}", dir.display());
             std::process::exit(1)
         }
+    }
+}
+
+/// The reference page of `command`: a heading per command and subcommand (`cell run`, ...),
+/// each with its long `--help` text as `--help` prints it, wrapped at a fixed width.
+pub fn markdown_reference(command: clap::Command) -> String {
+    let mut command = command
+        .term_width(REFERENCE_WIDTH)
+        .max_term_width(REFERENCE_WIDTH);
+    command.build();
+    let name = command.get_name().to_string();
+    let mut page = format!(
+        "# {name}\n\n<!-- Written by `{name} {MARKDOWN_FLAG}` from its clap definitions: edit \
+         those, then run `make docs`. -->\n"
+    );
+    write_command(&mut page, &mut command, &[]);
+    page
+}
+
+fn write_command(page: &mut String, command: &mut clap::Command, parents: &[String]) {
+    let mut path = parents.to_vec();
+    path.push(command.get_name().to_string());
+    if !parents.is_empty() {
+        let hashes = "#".repeat(path.len().min(6));
+        let _ = write!(page, "\n{hashes} `{}`\n", path.join(" "));
+    }
+    let help = command.render_long_help().to_string();
+    let help: Vec<&str> = help.lines().map(str::trim_end).collect();
+    let _ = write!(page, "\n```text\n{}\n```\n", help.join("\n").trim_end());
+    let subcommands: Vec<clap::Command> = command
+        .get_subcommands()
+        .filter(|s| s.get_name() != "help" && !s.is_hide_set())
+        .cloned()
+        .collect();
+    for mut sub in subcommands {
+        write_command(page, &mut sub, &path);
     }
 }
 
@@ -100,5 +152,18 @@ mod tests {
         assert!(go.contains("fast") && go.contains("Quickly"), "{go}");
         let top = std::fs::read_to_string(dir.path().join("demo.1")).unwrap();
         assert!(top.contains("demo go \\-\\-fast"), "{top}");
+    }
+
+    #[test]
+    fn the_reference_has_a_section_per_command_with_its_help() {
+        let page = markdown_reference(<Demo as clap::CommandFactory>::command());
+        assert!(page.starts_with("# demo\n"), "{page}");
+        assert!(page.contains("\n## `demo go`\n"), "{page}");
+        assert!(
+            page.contains("--fast") && page.contains("Quickly"),
+            "{page}"
+        );
+        assert!(page.contains("Example:\n  demo go --fast"), "{page}");
+        assert!(!page.contains("`demo help`"), "{page}");
     }
 }
