@@ -3,23 +3,14 @@
 //! deadline comes from [`now_ns`] or a [`Clock`]; wall-clock facts (compute times, wall
 //! durations) keep using [`monotonic_ns`].
 
-use crate::node::IpcSettings;
+use crate::ipc::IpcSettings;
 use crate::sim_clock::{Participant, Rank, SimClock, SimClockError, SimWake};
 use shared_types::config::ClockKind;
 use shared_types::streams::StreamSpec;
 
 static SIM: crate::sim_clock::Installed = crate::sim_clock::Installed::none();
 
-/// Now on CLOCK_MONOTONIC [ns]: the wall, the same clock in every process of the machine.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes one timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+pub use crate::monotonic::monotonic_ns;
 
 /// Now on the cell's clock [ns]: simulated time once this process is on a simulated clock,
 /// else CLOCK_MONOTONIC. Allocation-free.
@@ -52,7 +43,7 @@ pub fn observe_sim(ipc: &IpcSettings) -> Result<SimClock, SimClockError> {
 /// alive, or the launcher has created it and world_sim has not taken it yet. Opens nothing
 /// that is not there.
 pub fn running_sim_clock(ipc: &IpcSettings) -> Option<SimClock> {
-    std::fs::metadata(crate::sim_clock::segment_path(ipc)).ok()?;
+    std::fs::metadata(ipc.sim_clock_path()).ok()?;
     SimClock::open_or_create(ipc)
         .ok()
         .filter(|c| !c.owner_gone())

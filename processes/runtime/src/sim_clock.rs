@@ -21,9 +21,9 @@
 //! - The segment holds only atomics; futexes on them do the waiting. Nothing here allocates
 //!   after set-up, so the controller's loop may wait on it.
 
-use crate::clock::monotonic_ns;
-use crate::liveness::{process_alive, process_stopped};
-use crate::node::IpcSettings;
+use crate::ipc::IpcSettings;
+use crate::monotonic::monotonic_ns;
+use crate::procfs::{process_alive, process_stopped};
 use shared_types::streams::{StreamSpec, STREAMS};
 use std::os::unix::io::AsRawFd;
 use std::path::PathBuf;
@@ -159,7 +159,7 @@ pub enum SimClockError {
 
 /// The segment file of a cell: in /dev/shm, named by the cell's prefix.
 pub fn segment_path(settings: &IpcSettings) -> PathBuf {
-    PathBuf::from(format!("/dev/shm/{}sim_clock", settings.prefix))
+    settings.sim_clock_path()
 }
 
 /// Refuses the simulated clock in a process that systemd started.

@@ -14,8 +14,8 @@
 //!
 //! Every Mat is allocated once; a steady stream of frames allocates no image buffer.
 
+use crate::error::VisionError;
 use crate::geometry::{CameraModel, Footprint, View};
-use crate::VisionError;
 use nalgebra::{Vector2, Vector3};
 use opencv::core::{self, Mat, Point, Rect, Scalar, Size, ToInputArray, CV_16S, CV_32S, CV_8U};
 use opencv::imgproc;

@@ -33,6 +33,7 @@
 
 pub mod detect;
 pub mod drift;
+pub mod error;
 pub mod geometry;
 pub mod patch;
 #[cfg(test)]
@@ -40,6 +41,7 @@ mod testing;
 pub mod track;
 
 use detect::Detector;
+pub use error::VisionError;
 use geometry::{CameraModel, ToolHull};
 use opencv::prelude::*;
 use patch::GreyImage;
@@ -47,19 +49,8 @@ use shared_types::config::CellConfig;
 use shared_types::samples::{
     CameraImage, Hole, ScrewTable, IMAGE_HEIGHT, IMAGE_WIDTH, JOINTS, MAX_HOLES,
 };
-use shared_types::validate::{SampleError, Validate};
+use shared_types::validate::Validate;
 use track::{Content, FrameContext, InsertionRule, Parts, Tracker};
-
-/// Why an image could not be processed.
-#[derive(Debug, thiserror::Error)]
-pub enum VisionError {
-    /// The frame failed validation (size, encoding, stride, a non-finite q, ...).
-    #[error("camera/image rejected: {0}")]
-    Frame(SampleError),
-    /// OpenCV failed.
-    #[error("OpenCV: {0}")]
-    OpenCv(#[from] opencv::Error),
-}
 
 /// What one step did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -199,6 +190,7 @@ pub use cell_runtime::rate_limit::RateLimit as WarnLimiter;
 mod tests {
     use super::*;
     use crate::testing::cell_config;
+    use shared_types::validate::SampleError;
 
     fn image() -> Box<CameraImage> {
         let mut image: Box<CameraImage> = bytemuck::zeroed_box();

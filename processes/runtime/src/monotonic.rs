@@ -1,0 +1,13 @@
+//! CLOCK_MONOTONIC, the real-time clock every process and the simulated clock's wall
+//! measurements read.
+
+/// Now on CLOCK_MONOTONIC [ns]: the wall, the same clock in every process of the machine.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
