@@ -4,9 +4,14 @@ use cell_camera::cli::{Args, Source};
 use cell_camera::gate::{q_at_capture, FrameCounters, RateLimit, SkipReason};
 use cell_camera::{CaptureInput, CaptureScene, FrameSource, OpenCvCapture, RenderSetup, SimSource};
 use cell_runtime::clock::{now_ns, Clock, Ticker};
-use cell_runtime::{cli, node::CellNode, notify, signals::Shutdown, sim_clock::Rank};
+use cell_runtime::ports::{Latest, Publisher};
+use cell_runtime::process::{Flow, Process};
+use cell_runtime::signals::StuckSwitch;
+use cell_runtime::{cli, sim_clock::Rank};
 use shared_types::config::ClockKind;
-use shared_types::samples::{encoding, CameraImage, IMAGE_HEIGHT, IMAGE_WIDTH};
+use shared_types::samples::{
+    encoding, CameraImage, RobotState, WorldTruth, IMAGE_HEIGHT, IMAGE_WIDTH,
+};
 use shared_types::streams;
 use std::process::ExitCode;
 
@@ -60,70 +65,121 @@ fn run(args: Args) -> anyhow::Result<()> {
     if !(args.rate.is_finite() && (1.0..=1000.0).contains(&args.rate)) {
         bail!("--rate {} is outside [1, 1000] Hz", args.rate);
     }
-    let (config, ipc) = args.cell.load()?;
-    let mut source = open_source(&args, &config)?;
-    let node = CellNode::create("camera", &ipc)?;
-    let budget = config.staleness_budget_ns(streams::ROBOT_STATE.spec);
-    let mut state = node
-        .latest(&streams::ROBOT_STATE, budget)
-        .context("opening robot/state")?;
-    let mut truth = match source.needs_truth() {
-        true => Some(
-            node.latest(&streams::WORLD_TRUTH, None)
-                .context("opening world/truth")?,
+    let cell = Process::start(&args.cell, "camera")?;
+    let mut source = open_source(&args, &cell.config)?;
+    let mut ports = Ports::open(&cell, source.needs_truth())?;
+    let (period, mut clock) = match args.source {
+        Source::Sim => (
+            streams::CAMERA_IMAGE.spec.period_ns(),
+            cell.join_clock(Rank::Camera, &[])?,
         ),
-        false => None,
-    };
-    let mut images = node
-        .publisher(&streams::CAMERA_IMAGE)
-        .context("opening camera/image")?;
-    let shutdown = Shutdown::install()?;
-    let period = match args.source {
-        Source::Sim => streams::CAMERA_IMAGE.spec.period_ns(),
-        Source::Opencv => (1e9 / args.rate).round() as u64,
-    };
-    let mut clock = match args.source {
-        Source::Sim => Clock::join(args.cell.clock(), &ipc, "camera", Rank::Camera, &[])?,
-        Source::Opencv => Clock::realtime(),
+        Source::Opencv => ((1e9 / args.rate).round() as u64, Clock::realtime()),
     };
     // On simulated time the exposure and read-out take the configured time; on real time
     // they take what they take.
     let latency_ns = match clock.is_sim() {
-        true => (config.sim.camera_latency_ms * 1e6).round() as u64,
+        true => (cell.config.sim.camera_latency_ms * 1e6).round() as u64,
         false => 0,
     };
-    let mut stuck_switch = cell_runtime::signals::StuckSwitch::install(args.stuck_on_sigusr1)?;
-    let mut stuck = StuckFrame::default();
+    let mut frames = Frames::new(StuckSwitch::install(args.stuck_on_sigusr1)?, latency_ns);
     let mut timer = source.paced_by_caller().then(|| Ticker::new(period));
-    let (mut counters, mut warn) = (FrameCounters::default(), RateLimit::new(1_000_000_000));
-    notify::announce_ready(serde_json::json!({"source": format!("{:?}", args.source)}));
-    while shutdown.requested().is_none() {
+    let ready = serde_json::json!({"source": format!("{:?}", args.source)});
+    cell.run_until_shutdown(Some(ready), || {
         if let Some(timer) = timer.as_mut() {
             timer.wait(&mut clock)?;
         }
-        let Some(capture_ns) = source.grab(&now_ns)? else {
-            break;
+        frames.step(source.as_mut(), &mut ports, &mut clock)
+    })?;
+    let c = frames.counters;
+    cell.stopped(Some(serde_json::json!({"published": c.published,
+        "no_robot_state": c.no_robot_state, "robot_state_stale": c.robot_state_stale,
+        "source_not_ready": c.source_not_ready})));
+    Ok(())
+}
+
+/// The camera's ports: the joints at capture, the truth a simulated source renders, and the
+/// frames out.
+struct Ports {
+    state: Latest<RobotState>,
+    truth: Option<Latest<WorldTruth>>,
+    images: Publisher<CameraImage>,
+}
+
+impl Ports {
+    fn open(cell: &Process, needs_truth: bool) -> anyhow::Result<Ports> {
+        let node = &cell.node;
+        let budget = cell.budget_ns(streams::ROBOT_STATE.spec);
+        let state = node
+            .latest(&streams::ROBOT_STATE, budget)
+            .context("opening robot/state")?;
+        let truth = match needs_truth {
+            true => Some(
+                node.latest(&streams::WORLD_TRUTH, None)
+                    .context("opening world/truth")?,
+            ),
+            false => None,
         };
-        let stuck_now = stuck_switch.stuck();
-        if !stuck_now {
-            stuck.frame = None;
+        let images = node
+            .publisher(&streams::CAMERA_IMAGE)
+            .context("opening camera/image")?;
+        Ok(Ports {
+            state,
+            truth,
+            images,
+        })
+    }
+}
+
+/// One frame after another: grabbed, stamped with the joints at capture, written, published;
+/// or repeated while the camera is stuck on purpose.
+struct Frames {
+    stuck_switch: StuckSwitch,
+    stuck: StuckFrame,
+    latency_ns: u64,
+    counters: FrameCounters,
+    warn: RateLimit,
+}
+
+impl Frames {
+    fn new(stuck_switch: StuckSwitch, latency_ns: u64) -> Frames {
+        Frames {
+            stuck_switch,
+            stuck: StuckFrame::default(),
+            latency_ns,
+            counters: FrameCounters::default(),
+            warn: RateLimit::new(1_000_000_000),
         }
-        if let Some(frame) = &stuck.frame {
-            let sent = images.publish(stuck.capture_ns, |image| {
+    }
+
+    fn step(
+        &mut self,
+        source: &mut dyn FrameSource,
+        ports: &mut Ports,
+        clock: &mut Clock,
+    ) -> anyhow::Result<Flow> {
+        let Some(capture_ns) = source.grab(&now_ns)? else {
+            return Ok(Flow::Stop);
+        };
+        let stuck_now = self.stuck_switch.stuck();
+        if !stuck_now {
+            self.stuck.frame = None;
+        }
+        if let Some(frame) = &self.stuck.frame {
+            let sent = ports.images.publish(self.stuck.capture_ns, |image| {
                 bytemuck::bytes_of_mut(image).copy_from_slice(bytemuck::bytes_of(frame.as_ref()))
             });
             if let Err(e) = sent {
                 tracing::warn!("camera/image not sent: {e}");
             }
-            continue;
+            return Ok(Flow::Continue);
         }
         let now = now_ns();
-        let freshness = state.poll(now);
-        let truth_sample = truth.as_mut().and_then(|t| {
+        let freshness = ports.state.poll(now);
+        let truth_sample = ports.truth.as_mut().and_then(|t| {
             t.poll(now);
             t.sample()
         });
-        let prepared = q_at_capture(freshness, state.sample().map(|s| &s.q)).and_then(|q| {
+        let prepared = q_at_capture(freshness, ports.state.sample().map(|s| &s.q)).and_then(|q| {
             let scene = CaptureScene {
                 time_ns: capture_ns,
                 q: &q,
@@ -137,17 +193,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         let q = match prepared {
             Ok(q) => q,
             Err(reason) => {
-                counters.skip(reason);
-                if let Some(held) = warn.allow(now) {
+                self.counters.skip(reason);
+                if let Some(held) = self.warn.allow(now) {
                     tracing::warn!("frame skipped: {} ({held} more held back)", reason.name());
                 }
-                continue;
+                return Ok(Flow::Continue);
             }
         };
-        if latency_ns > 0 {
-            clock.sleep_until(capture_ns + latency_ns, false)?;
+        if self.latency_ns > 0 {
+            clock.sleep_until(capture_ns + self.latency_ns, false)?;
         }
-        let sent = images.publish(capture_ns, |image| {
+        let stuck = &mut self.stuck;
+        let sent = ports.images.publish(capture_ns, |image| {
             image.q_at_capture = q;
             (image.width, image.height, image.stride) =
                 (IMAGE_WIDTH as u32, IMAGE_HEIGHT as u32, IMAGE_WIDTH as u32);
@@ -158,13 +215,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
         });
         match sent {
-            Ok(_) => counters.published += 1,
+            Ok(_) => self.counters.published += 1,
             Err(e) => tracing::warn!("camera/image not sent: {e}"),
         }
+        Ok(Flow::Continue)
     }
-    let c = counters;
-    notify::announce_summary(serde_json::json!({"published": c.published,
-        "no_robot_state": c.no_robot_state, "robot_state_stale": c.robot_state_stale,
-        "source_not_ready": c.source_not_ready}));
-    Ok(())
 }

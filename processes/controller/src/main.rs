@@ -11,10 +11,10 @@ use cell_controller::rt_loop::{
 use cell_controller::ControllerParams;
 use cell_runtime::{
     cli::CellArgs,
-    clock::{monotonic_ns, Clock, Ticker},
+    clock::{monotonic_ns, Tick, Ticker},
     node::{CellNode, IpcSettings},
+    process::{Flow, Process},
     rt, rt_report,
-    signals::Shutdown,
     sim_clock::Rank,
 };
 use clap::Parser;
@@ -176,40 +176,22 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
-    let shutdown = Shutdown::install()?;
-    let (config, ipc) = args.cell.load()?;
-    let node = CellNode::create("controller", &ipc)?;
-    let mut ports = open_inputs(&node, &config).context("opening the controller's inputs")?;
-    let mut cell = CellController::new(ControllerParams::from_config(&config));
+    let cell = Process::start(&args.cell, "controller")?;
+    let config = &cell.config;
+    let ports = open_inputs(&cell.node, config).context("opening the controller's inputs")?;
     let shared = Arc::new(Shared::default());
     let side = side_thread(Arc::clone(&shared));
-    let (mut handoff, outputs) = triple_buffer::triple_buffer(&TickOutputs::default());
-    let publisher = publishing_thread(
-        ipc.clone(),
-        config.controller.rt_priority,
-        outputs,
-        Arc::clone(&shared),
-    )
-    .context("opening the controller's outputs")?;
+    let (handoff, outputs) = triple_buffer::triple_buffer(&TickOutputs::default());
+    let priority = config.controller.rt_priority;
+    let publisher = publishing_thread(cell.ipc.clone(), priority, outputs, Arc::clone(&shared))
+        .context("opening the controller's outputs")?;
+    let stats = set_up_rt_thread(config);
+    let mut clock = cell.join_clock(Rank::Controller, &[])?;
     let publisher_thread = publisher.thread().clone();
-    let mut out = TickOutputs::default();
-    let setup = rt::setup_rt_thread(config.controller.rt_priority, 512 * 1024);
-    if let Some(cpu) = config.controller.cpu {
-        rt::pin_to_cpu(cpu).unwrap_or_else(|e| tracing::warn!("{e}"));
-    }
-    // Once at start in the journal, and in every controller/status for `cell top`.
-    let mut stats = LoopStats {
-        rt: rt_report::announce(&setup),
-        ..LoopStats::default()
-    };
-    let period_ns = (1e9 / config.controller.rate_hz) as u64;
-    let state_budget_ns = config
-        .staleness_budget_ns(streams::ROBOT_STATE.spec)
-        .unwrap_or(u64::MAX);
-    let mut clock = Clock::join(args.cell.clock(), &ipc, "controller", Rank::Controller, &[])?;
-    let simulated = clock.is_sim();
-    let mut ticker = Ticker::new(period_ns);
-    let mut stop_by: Option<u64> = None;
+    let mut rt_loop = RtLoop::new(config, ports, &shared, handoff, publisher_thread, stats);
+    rt_loop.simulated = clock.is_sim();
+    let mut ticker = Ticker::new(rt_loop.period_ns);
+    // Not `run_until_shutdown`: after SIGTERM the loop goes on until the arm is at rest.
     cell_runtime::notify::ready();
     loop {
         let tick = match ticker.wait(&mut clock) {
@@ -219,58 +201,142 @@ fn run(args: Args) -> Result<()> {
                 break;
             }
         };
-        stats.woke(&tick);
+        if rt_loop.tick(&tick, cell.shutdown.requested().is_some()) == Flow::Stop {
+            break;
+        }
+    }
+    shared.done.store(true, Relaxed);
+    rt_loop.publisher.unpark();
+    let _ = publisher.join();
+    let _ = side.join();
+    cell.stopped(None);
+    Ok(())
+}
+
+/// Locks memory, takes SCHED_FIFO and the configured CPU for this (the RT) thread, and says
+/// what it got: once at start in the journal, and in every controller/status for `cell top`.
+fn set_up_rt_thread(config: &CellConfig) -> LoopStats {
+    let setup = rt::setup_rt_thread(config.controller.rt_priority, 512 * 1024);
+    if let Some(cpu) = config.controller.cpu {
+        rt::pin_to_cpu(cpu).unwrap_or_else(|e| tracing::warn!("{e}"));
+    }
+    LoopStats {
+        rt: rt_report::announce(&setup),
+        ..LoopStats::default()
+    }
+}
+
+/// The RT thread's state between ticks. A tick allocates, locks and logs nothing.
+struct RtLoop {
+    ports: InputPorts,
+    control: CellController,
+    shared: Arc<Shared>,
+    handoff: triple_buffer::Input<TickOutputs>,
+    /// The publishing thread, unparked when a tick's outputs are ready.
+    publisher: std::thread::Thread,
+    out: TickOutputs,
+    stats: LoopStats,
+    period_ns: u64,
+    state_budget_ns: u64,
+    simulated: bool,
+    /// After SIGTERM: the latest the loop goes on stopping the arm.
+    stop_by: Option<u64>,
+}
+
+impl RtLoop {
+    fn new(
+        config: &CellConfig,
+        ports: InputPorts,
+        shared: &Arc<Shared>,
+        handoff: triple_buffer::Input<TickOutputs>,
+        publisher: std::thread::Thread,
+        stats: LoopStats,
+    ) -> RtLoop {
+        RtLoop {
+            ports,
+            control: CellController::new(ControllerParams::from_config(config)),
+            shared: Arc::clone(shared),
+            handoff,
+            publisher,
+            out: TickOutputs::default(),
+            stats,
+            period_ns: (1e9 / config.controller.rate_hz) as u64,
+            state_budget_ns: config
+                .staleness_budget_ns(streams::ROBOT_STATE.spec)
+                .unwrap_or(u64::MAX),
+            simulated: false,
+            stop_by: None,
+        }
+    }
+
+    /// One tick: the control step, its outputs handed to the publishing thread, and what the
+    /// side thread reads. `terminate` once SIGTERM came; [`Flow::Stop`] when the arm is at
+    /// rest after it, or the stop deadline passed.
+    fn tick(&mut self, tick: &Tick, terminate: bool) -> Flow {
+        self.stats.woke(tick);
         let started = monotonic_ns();
         let now = tick.now_ns;
-        let terminate = shutdown.requested().is_some();
         let context = TickContext {
             now_ns: now,
             deadline_ns: tick.deadline_ns,
             terminate,
-            overrun: tick.wakeup_latency_ns > state_budget_ns,
+            overrun: tick.wakeup_latency_ns > self.state_budget_ns,
         };
-        let outcome = run_tick(&mut ports, &mut cell, &stats, context, &mut out);
+        let outcome = run_tick(
+            &mut self.ports,
+            &mut self.control,
+            &self.stats,
+            context,
+            &mut self.out,
+        );
         if outcome != TickOutcome::NoState {
-            handoff.write(out);
-            publisher_thread.unpark();
-            if simulated {
+            self.handoff.write(self.out);
+            self.publisher.unpark();
+            if self.simulated {
                 // Lockstep: the command of this tick is out before the tick is reported done.
-                while shared.published_ns.load(Relaxed) != now {
+                while self.shared.published_ns.load(Relaxed) != now {
                     std::thread::park_timeout(Duration::from_millis(1));
                 }
             }
         }
-        stats.computed(monotonic_ns() - started, period_ns);
-        shared.ticks.store(stats.ticks, Relaxed);
+        self.stats
+            .computed(monotonic_ns() - started, self.period_ns);
+        self.share();
+        if !terminate {
+            return Flow::Continue;
+        }
+        let deadline = *self
+            .stop_by
+            .get_or_insert(now + STOP_DEADLINE.as_nanos() as u64);
+        let at_rest = matches!(
+            outcome,
+            TickOutcome::Commanded {
+                halted_at_rest: true
+            } | TickOutcome::NoState
+        );
+        match at_rest || now >= deadline {
+            true => Flow::Stop,
+            false => Flow::Continue,
+        }
+    }
+
+    /// What the side thread logs and feeds the watchdog from.
+    fn share(&self) {
+        let (shared, control) = (&self.shared, &self.control);
+        shared.ticks.store(self.stats.ticks, Relaxed);
         shared
             .latch
-            .store(cell.latch().map_or(0, |r| r as u32), Relaxed);
+            .store(control.latch().map_or(0, |r| r as u32), Relaxed);
         let refused = [
-            cell.refused_rearms,
-            cell.refused_replayed,
-            cell.refused_targets,
+            control.refused_rearms,
+            control.refused_replayed,
+            control.refused_targets,
         ];
         for (a, n) in shared.refused.iter().zip(refused) {
             a.store(n, Relaxed);
         }
-        shared.last_refusal.store(cell.last_refusal as u32, Relaxed);
-        if terminate {
-            let deadline = *stop_by.get_or_insert(now + STOP_DEADLINE.as_nanos() as u64);
-            let at_rest = matches!(
-                outcome,
-                TickOutcome::Commanded {
-                    halted_at_rest: true
-                } | TickOutcome::NoState
-            );
-            if at_rest || now >= deadline {
-                break;
-            }
-        }
+        shared
+            .last_refusal
+            .store(control.last_refusal as u32, Relaxed);
     }
-    shared.done.store(true, Relaxed);
-    publisher_thread.unpark();
-    let _ = publisher.join();
-    let _ = side.join();
-    cell_runtime::notify::stopping();
-    Ok(())
 }

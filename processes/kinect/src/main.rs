@@ -4,6 +4,7 @@ use cell_kinect::cli::{Args, Source};
 use cell_kinect::sim::{HandTruth, KinectSimSetup, SimFrame, SkeletonSim};
 use cell_kinect::{udp, RateLimit};
 use cell_runtime::clock::{monotonic_ns, Clock, Ticker};
+use cell_runtime::process::Process;
 use cell_runtime::sim_clock::Rank;
 use cell_runtime::{cli, node::CellNode, notify, ports::Publisher, signals::Shutdown};
 use serde_json::json;
@@ -23,7 +24,7 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let (_config, ipc) = args.cell.load()?;
+    let cell = Process::start(&args.cell, "kinect")?;
     let input = match args.source {
         Source::Sim => Input::Sim(Box::new(cli::sim_scenario(args.scenario.as_deref())?.1)),
         Source::Udp => {
@@ -31,24 +32,30 @@ fn run(args: Args) -> anyhow::Result<()> {
             Input::Udp(bind(&args.udp_bind)?)
         }
     };
-    let node = CellNode::create("kinect", &ipc)?;
-    let mut out = node
+    let mut out = cell
+        .node
         .publisher(&streams::KINECT_SKELETON)
         .context("opening kinect/skeleton")?;
-    let shutdown = Shutdown::install()?;
     let bound = match &input {
         Input::Udp(socket) => socket.local_addr().ok().map(|a| a.to_string()),
         Input::Sim(_) => None,
     };
     notify::announce_ready(json!({"source": format!("{:?}", args.source), "udp": bound}));
     let summary = match input {
-        Input::Udp(socket) => run_udp(&socket, &mut out, &shutdown)?,
+        Input::Udp(socket) => run_udp(&socket, &mut out, &cell.shutdown)?,
         Input::Sim(s) => {
-            let clock = Clock::join(args.cell.clock(), &ipc, "kinect", Rank::Kinect, &[])?;
-            run_sim(&node, &s, &mut out, &shutdown, clock, args.stuck_on_sigusr1)?
+            let clock = cell.join_clock(Rank::Kinect, &[])?;
+            run_sim(
+                &cell.node,
+                &s,
+                &mut out,
+                &cell.shutdown,
+                clock,
+                args.stuck_on_sigusr1,
+            )?
         }
     };
-    notify::announce_summary(summary);
+    cell.stopped(Some(summary));
     Ok(())
 }
 
