@@ -374,6 +374,25 @@ struct Watch {
 }
 
 impl Watch {
+    fn new(cell: Cell, t_fault: u64, config: &CellConfig) -> Watch {
+        Watch {
+            cell,
+            t_fault,
+            config_tip: config.calibration.tool_in_flange.to_pose(),
+            detect: None,
+            halt_cmd: None,
+            still: None,
+            mode_changed: None,
+            asks_critical: expected(cell.target, cell.kind, cell.mode) == Expect::Halt,
+            dead_start: None,
+            last_tip: None,
+            travel_m: 0.0,
+            q_dot_at_fault: None,
+            fault_events: None,
+            last_state_ns: 0,
+        }
+    }
+
     fn status(&mut self, s: &ControllerStatus) {
         let t = s.header.source_time_ns;
         if t < self.t_fault {
@@ -727,74 +746,170 @@ impl Campaign<'_> {
         cell: Cell,
         variant: Option<Variant>,
     ) -> Result<Record> {
-        let expect = expected(cell.target, cell.kind, cell.mode);
-        let bound = bound_ns(&self.config, cell.target, cell.kind, self.clock);
-        let collisions_before = d.session.observer.collisions;
-        let t_fault = d.now();
-        let wall_fault = monotonic_ns();
-        let state = d.probe.last_state.context("no robot/state")?;
-        let mut watch = Watch {
+        let fault = Fault {
             cell,
-            t_fault,
-            config_tip: self.config.calibration.tool_in_flange.to_pose(),
-            detect: None,
-            halt_cmd: None,
-            still: None,
-            mode_changed: None,
-            asks_critical: expected(cell.target, cell.kind, cell.mode) == Expect::Halt,
-            dead_start: None,
-            last_tip: None,
-            travel_m: 0.0,
-            q_dot_at_fault: None,
-            fault_events: None,
-            last_state_ns: 0,
+            variant,
+            expect: expected(cell.target, cell.kind, cell.mode),
+            bound: bound_ns(&self.config, cell.target, cell.kind, self.clock),
+            collisions_before: d.session.observer.collisions,
+            t_fault: d.now(),
+            wall_fault: monotonic_ns(),
+            state: d.probe.last_state.context("no robot/state")?,
         };
-        let seeds = d.probe.seeds(t_fault);
-        let variant_or_nan = variant.unwrap_or(Variant::Nan);
+        let mut watch = Watch::new(cell, fault.t_fault, &self.config);
+        let seeds = d.probe.seeds(fault.t_fault);
         let mut inj = Injection::apply(
             d.session,
             cell.target,
             cell.kind,
-            variant_or_nan,
+            variant.unwrap_or(Variant::Nan),
             &seeds,
-            t_fault,
+            fault.t_fault,
         )?;
-        // Hold the fault: until the halt and standstill, or for the whole bound and more
-        // when it must not halt (long enough that a critical one would have).
-        let hold_until = match expect {
-            Expect::Halt => t_fault + DETECT_TIMEOUT_NS,
-            Expect::NoHalt => t_fault + 2 * bound,
-        };
-        let held = (|| -> Result<()> {
-            loop {
-                d.advance(WATCH_STEP_NS, Some(&mut watch))?;
-                let now = d.now();
-                inj.keep_going(now);
-                let halted_still = match (watch.detect, watch.still) {
-                    (Some(_), Some(_)) => true,
-                    (Some((t, _)), None) => now > t + STILL_TIMEOUT_NS,
-                    _ => false,
-                };
-                let harmless =
-                    expect == Expect::Halt && watch.mode_changed.is_some() && now > t_fault + bound;
-                if halted_still || harmless || now >= hold_until {
-                    return Ok(());
-                }
-            }
-        })();
+        let held = fault.hold(d, &mut inj, &mut watch);
         let t_undo = d.now();
         inj.undo();
         held?;
         if variant == Some(Variant::Replayed) {
             d.restart_tainted(cell.target.stream());
         }
-        // Back: new data on the broken input, and for a halt the re-arm.
-        let stream = cell.target.stream();
-        let mut back_ns = None;
+        let back = Back::wait(d, &mut watch, cell.target.stream(), t_undo)?;
+        Ok(fault.record(&self.config, self.runs, &watch, &back, d))
+    }
+}
+
+/// One fault as injected: what it must show, and the cell at the moment it began.
+struct Fault {
+    cell: Cell,
+    variant: Option<Variant>,
+    expect: Expect,
+    /// The detection bound [ns].
+    bound: u64,
+    collisions_before: u64,
+    /// When it began, on the cell's clock and on the wall [ns].
+    t_fault: u64,
+    wall_fault: u64,
+    state: RobotState,
+}
+
+impl Fault {
+    /// Holds the fault: until the halt and standstill, or for the whole bound and more when it
+    /// must not halt (long enough that a critical one would have).
+    fn hold(&self, d: &mut Driver<'_>, inj: &mut Injection, watch: &mut Watch) -> Result<()> {
+        let hold_until = match self.expect {
+            Expect::Halt => self.t_fault + DETECT_TIMEOUT_NS,
+            Expect::NoHalt => self.t_fault + 2 * self.bound,
+        };
+        loop {
+            d.advance(WATCH_STEP_NS, Some(watch))?;
+            let now = d.now();
+            inj.keep_going(now);
+            let halted_still = match (watch.detect, watch.still) {
+                (Some(_), Some(_)) => true,
+                (Some((t, _)), None) => now > t + STILL_TIMEOUT_NS,
+                _ => false,
+            };
+            let harmless = self.expect == Expect::Halt
+                && watch.mode_changed.is_some()
+                && now > self.t_fault + self.bound;
+            if halted_still || harmless || now >= hold_until {
+                return Ok(());
+            }
+        }
+    }
+
+    /// The fault's record, from what was watched and how the cell came back.
+    fn record(
+        &self,
+        config: &CellConfig,
+        run: usize,
+        watch: &Watch,
+        back: &Back,
+        d: &Driver<'_>,
+    ) -> Record {
+        let (t_fault, cell) = (self.t_fault, self.cell);
+        let stop_bound = stop_bound_m(
+            config,
+            &JointLimits::lwr4(),
+            &self.state.q,
+            &watch.q_dot_at_fault.unwrap_or(self.state.q_dot),
+            self.bound,
+        );
+        let ms = |a: u64, b: u64| b.saturating_sub(a) as f64 / 1e6;
+        let reason = watch.detect.and_then(|(_, r)| HaltReason::from_wire(r));
+        let after = |t: u64| t.saturating_sub(t_fault);
+        let outcome = Seen {
+            expect: self.expect,
+            bound_ns: self.bound,
+            detect_ns: watch.detect.map(|(t, _)| after(t)),
+            reason,
+            mode_changed_ns: watch.mode_changed.map(after),
+            dead_start_ns: watch.dead_start.map(|(t, _)| after(t)),
+        }
+        .outcome();
+        let events = watch.fault_events.map_or(0, |(a, b)| b.saturating_sub(a)) as u64;
+        Record {
+            target: cell.target,
+            kind: cell.kind,
+            variant: self.variant,
+            mode: cell.mode.short_name(),
+            expected: self.expect,
+            outcome,
+            t_fault_s: t_fault.saturating_sub(d.session.t0_ns()) as f64 / 1e9,
+            run,
+            bound_ms: self.bound as f64 / 1e6,
+            detect_ms: watch.detect.map(|(t, _)| ms(t_fault, t)),
+            halt_cmd_ms: watch.halt_cmd.map(|t| ms(t_fault, t)),
+            standstill_ms: watch.detect.zip(watch.still).map(|((d, _), s)| ms(d, s)),
+            halt_reason: reason.map_or("none".into(), |r| format!("{r:?}")),
+            held_up_ms: match back.halted {
+                true => Some(ms(t_fault, back.t_back)),
+                false => back.back_ns.map(|b| ms(t_fault, b)),
+            },
+            held_up_wall_ms: match back.halted {
+                true => Some(ms(self.wall_fault, back.wall_back)),
+                false => back.back_wall.map(|b| ms(self.wall_fault, b)),
+            },
+            travel_after_fault_mm: watch.travel_m * 1e3,
+            stop_bound_mm: stop_bound * 1e3,
+            collisions: d.session.observer.collisions - self.collisions_before,
+            limit_violations: events,
+            replayed_rearm_refused: back.replayed_rearm_refused,
+            recovered: back.recovered,
+            mode_changed_ms: watch.mode_changed.map(|t| ms(t_fault, t)),
+            dead_start_ms: watch.dead_start.map(|(t, _)| ms(t_fault, t)),
+            dead_start_mode: watch.dead_start.map(|(_, m)| m.short_name()),
+            campaign_fault: None,
+        }
+    }
+}
+
+/// How the cell came back after a fault was undone.
+struct Back {
+    /// When the broken input carried new data again, on the cell's clock and the wall.
+    back_ns: Option<u64>,
+    back_wall: Option<u64>,
+    halted: bool,
+    replayed_rearm_refused: Option<bool>,
+    recovered: bool,
+    /// When the recovery ended, on the cell's clock and the wall.
+    t_back: u64,
+    wall_back: u64,
+}
+
+impl Back {
+    /// Waits for new data on the broken input and, after a halt, re-arms: a re-arm marked
+    /// replayed first, which must be refused, then a real one.
+    fn wait(
+        d: &mut Driver<'_>,
+        watch: &mut Watch,
+        stream: &StreamSpec,
+        t_undo: u64,
+    ) -> Result<Back> {
+        let (mut back_ns, mut back_wall) = (None, None);
         let deadline = t_undo + RECOVER_TIMEOUT_NS;
-        let mut back_wall = None;
         while d.now() < deadline {
-            d.advance(WATCH_STEP_NS, Some(&mut watch))?;
+            d.advance(WATCH_STEP_NS, Some(watch))?;
             if d.probe.renewed(stream, d.now(), t_undo) {
                 back_ns = Some(d.now());
                 back_wall = Some(monotonic_ns());
@@ -814,61 +929,14 @@ impl Campaign<'_> {
             true => d.rearm()?,
             false => back_ns.is_some(),
         };
-        let (t_back, wall_back) = (d.now(), monotonic_ns());
-        let limit = JointLimits::lwr4();
-        let stop_bound = stop_bound_m(
-            &self.config,
-            &limit,
-            &state.q,
-            &watch.q_dot_at_fault.unwrap_or(state.q_dot),
-            bound,
-        );
-        let ms = |a: u64, b: u64| b.saturating_sub(a) as f64 / 1e6;
-        let reason = watch.detect.and_then(|(_, r)| HaltReason::from_wire(r));
-        let detect_ms = watch.detect.map(|(t, _)| ms(t_fault, t));
-        let after = |t: u64| t.saturating_sub(t_fault);
-        let outcome = Seen {
-            expect,
-            bound_ns: bound,
-            detect_ns: watch.detect.map(|(t, _)| after(t)),
-            reason,
-            mode_changed_ns: watch.mode_changed.map(after),
-            dead_start_ns: watch.dead_start.map(|(t, _)| after(t)),
-        }
-        .outcome();
-        let events = watch.fault_events.map_or(0, |(a, b)| b.saturating_sub(a)) as u64;
-        Ok(Record {
-            target: cell.target,
-            kind: cell.kind,
-            variant,
-            mode: cell.mode.short_name(),
-            expected: expect,
-            outcome,
-            t_fault_s: t_fault.saturating_sub(d.session.t0_ns()) as f64 / 1e9,
-            run: self.runs,
-            bound_ms: bound as f64 / 1e6,
-            detect_ms,
-            halt_cmd_ms: watch.halt_cmd.map(|t| ms(t_fault, t)),
-            standstill_ms: watch.detect.zip(watch.still).map(|((d, _), s)| ms(d, s)),
-            halt_reason: reason.map_or("none".into(), |r| format!("{r:?}")),
-            held_up_ms: match halted {
-                true => Some(ms(t_fault, t_back)),
-                false => back_ns.map(|b| ms(t_fault, b)),
-            },
-            held_up_wall_ms: match halted {
-                true => Some(ms(wall_fault, wall_back)),
-                false => back_wall.map(|b| ms(wall_fault, b)),
-            },
-            travel_after_fault_mm: watch.travel_m * 1e3,
-            stop_bound_mm: stop_bound * 1e3,
-            collisions: d.session.observer.collisions - collisions_before,
-            limit_violations: events,
+        Ok(Back {
+            back_ns,
+            back_wall,
+            halted,
             replayed_rearm_refused,
             recovered,
-            mode_changed_ms: watch.mode_changed.map(|t| ms(t_fault, t)),
-            dead_start_ms: watch.dead_start.map(|(t, _)| ms(t_fault, t)),
-            dead_start_mode: watch.dead_start.map(|(_, m)| m.short_name()),
-            campaign_fault: None,
+            t_back: d.now(),
+            wall_back: monotonic_ns(),
         })
     }
 }
