@@ -3,23 +3,12 @@
 //! every `cell` command line they show parses, every relative link resolves, and every crate's
 //! README names its dependencies.
 
-use cell_integration::{bin, workspace};
+use cell_integration::{bin, refused_with_help, workspace};
+use cell_runtime::man::BINARIES;
 use pulldown_cmark::{CodeBlockKind, Event, Parser, Tag, TagEnd};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-/// The binaries whose command-line reference the book carries.
-const BINARIES: [&str; 8] = [
-    "cell",
-    "cell-controller",
-    "cell-supervisor",
-    "cell-screw-vision",
-    "cell-camera",
-    "cell-kinect",
-    "cell-world-sim",
-    "cell-bridge",
-];
 
 fn book() -> PathBuf {
     workspace().join("docs/src")
@@ -373,15 +362,9 @@ fn every_command_line_in_the_readme_and_the_book_parses() {
                 failures.push(format!("{}: `{line}` is not a shell line", relative(&doc)));
                 continue;
             };
-            let out = Command::new(bin(&words[0]))
-                .args(&words[1..])
-                .arg("--help")
-                .output()
-                .unwrap();
             checked += 1;
-            if !out.status.success() {
-                let err = String::from_utf8_lossy(&out.stderr);
-                failures.push(format!("{}: `{line}`: {}", relative(&doc), err.trim()));
+            if let Some(err) = refused_with_help(&words[0], &words[1..]) {
+                failures.push(format!("{}: `{line}`: {err}", relative(&doc)));
             }
         }
     }

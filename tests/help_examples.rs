@@ -3,19 +3,9 @@
 //! value it cannot take (the old `cell render --q` list, say) fails, and nothing else runs.
 //! `cell`'s subcommands are checked in-process by `tools/cell`'s `every_help_example_parses`.
 
-use cell_integration::bin;
+use cell_integration::{bin, refused_with_help};
+use cell_runtime::man::BINARIES;
 use std::process::Command;
-
-const BINARIES: [&str; 8] = [
-    "cell",
-    "cell-bridge",
-    "cell-camera",
-    "cell-controller",
-    "cell-kinect",
-    "cell-screw-vision",
-    "cell-supervisor",
-    "cell-world-sim",
-];
 
 /// The example lines of `name --help` that call `name`, as arguments.
 fn examples(name: &str) -> Vec<Vec<String>> {
@@ -32,15 +22,9 @@ fn every_binarys_help_examples_parse() {
         let found = examples(name);
         assert!(!found.is_empty(), "{name} --help has no example");
         for args in found {
-            let out = Command::new(bin(name))
-                .args(&args)
-                .arg("--help")
-                .output()
-                .unwrap();
             checked += 1;
-            if !out.status.success() {
-                let err = String::from_utf8_lossy(&out.stderr);
-                failures.push(format!("{name} {}: {}", args.join(" "), err.trim()));
+            if let Some(err) = refused_with_help(name, &args) {
+                failures.push(format!("{name} {}: {err}", args.join(" ")));
             }
         }
     }

@@ -16,6 +16,18 @@ pub fn workspace() -> PathBuf {
         .to_path_buf()
 }
 
+/// What clap says when binary `name` refuses `args` with `--help` appended, or `None` when it
+/// takes them. clap reads every argument before `--help`, so a value it cannot take fails, and
+/// nothing else runs: the check that an example or a documented command line parses.
+pub fn refused_with_help(name: &str, args: &[String]) -> Option<String> {
+    let out = std::process::Command::new(bin(name))
+        .args(args)
+        .arg("--help")
+        .output()
+        .unwrap();
+    (!out.status.success()).then(|| String::from_utf8_lossy(&out.stderr).trim().to_string())
+}
+
 /// Environment variable naming the directory of the binaries under test. `make test` points it
 /// at the `checked` build (optimised, with debug assertions), so the end-to-end runs see
 /// real-time behaviour, not debug-build speed.

@@ -108,7 +108,7 @@ struct Ports {
 impl Ports {
     fn open(cell: &Process, needs_truth: bool) -> anyhow::Result<Ports> {
         let node = &cell.node;
-        let budget = cell.budget_ns(streams::ROBOT_STATE.spec);
+        let budget = cell.config.staleness_budget_ns(streams::ROBOT_STATE.spec);
         let state = node
             .latest(&streams::ROBOT_STATE, budget)
             .context("opening robot/state")?;

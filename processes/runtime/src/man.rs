@@ -7,6 +7,19 @@ use std::ffi::OsStr;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+/// Every binary of the cell: the ones the package installs, each with its man pages and its
+/// reference page.
+pub const BINARIES: [&str; 8] = [
+    "cell",
+    "cell-controller",
+    "cell-supervisor",
+    "cell-screw-vision",
+    "cell-camera",
+    "cell-kinect",
+    "cell-world-sim",
+    "cell-bridge",
+];
+
 /// The first argument that asks a binary for its man pages instead of running it.
 pub const MAN_PAGES_FLAG: &str = "--man-pages";
 

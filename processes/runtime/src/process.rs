@@ -81,11 +81,6 @@ impl Process {
         )?)
     }
 
-    /// The staleness budget of `spec` in force: the config's, else the stream table's.
-    pub fn budget_ns(&self, spec: &StreamSpec) -> Option<u64> {
-        self.config.staleness_budget_ns(spec)
-    }
-
     /// Says the process is ready (to systemd, and as a `ready` event with `fields` when
     /// given), then runs `step` until SIGINT or SIGTERM, or until it returns [`Flow::Stop`].
     pub fn run_until_shutdown(

@@ -157,11 +157,6 @@ pub enum SimClockError {
     UnderSystemd,
 }
 
-/// The segment file of a cell: in /dev/shm, named by the cell's prefix.
-pub fn segment_path(settings: &IpcSettings) -> PathBuf {
-    settings.sim_clock_path()
-}
-
 /// Refuses the simulated clock in a process that systemd started.
 pub fn refuse_under_systemd() -> Result<(), SimClockError> {
     match std::env::var_os("INVOCATION_ID") {
@@ -288,7 +283,7 @@ impl SimClock {
         pace_realtime: bool,
     ) -> Result<SimClock, SimClockError> {
         refuse_under_systemd()?;
-        let path = segment_path(settings);
+        let path = settings.sim_clock_path();
         let (tmp, seg) = fresh(&path)?;
         seg.expected.store(expected, Relaxed);
         seg.pace_realtime.store(pace_realtime as u32, Relaxed);
@@ -299,7 +294,7 @@ impl SimClock {
     /// Opens the cell's clock, creating it if nobody has yet (a process started by hand).
     pub fn open_or_create(settings: &IpcSettings) -> Result<SimClock, SimClockError> {
         refuse_under_systemd()?;
-        let path = segment_path(settings);
+        let path = settings.sim_clock_path();
         match std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -329,7 +324,7 @@ impl SimClock {
 
     /// Removes the cell's clock file (tests and one-shot tools, once every process exited).
     pub fn remove(settings: &IpcSettings) {
-        let _ = std::fs::remove_file(segment_path(settings));
+        let _ = std::fs::remove_file(settings.sim_clock_path());
     }
 
     /// Simulated now [ns].
@@ -966,7 +961,7 @@ mod tests {
     #[test]
     fn a_foreign_file_is_refused() {
         let ipc = settings("foreign");
-        std::fs::write(segment_path(&ipc), b"not a clock").unwrap();
+        std::fs::write(ipc.sim_clock_path(), b"not a clock").unwrap();
         let err = SimClock::open_or_create(&ipc).unwrap_err();
         assert!(matches!(err, SimClockError::Layout { .. }), "{err}");
         SimClock::remove(&ipc);

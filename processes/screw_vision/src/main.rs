@@ -80,7 +80,8 @@ impl Ports {
             status: node
                 .latest(
                     &streams::CONTROLLER_STATUS,
-                    cell.budget_ns(streams::CONTROLLER_STATUS.spec),
+                    cell.config
+                        .staleness_budget_ns(streams::CONTROLLER_STATUS.spec),
                 )
                 .context("opening controller/status")?,
             screws: node

@@ -70,12 +70,13 @@ impl Ports {
         let skeletons = node
             .latest(
                 &streams::KINECT_SKELETON,
-                cell.budget_ns(streams::KINECT_SKELETON.spec),
+                cell.config
+                    .staleness_budget_ns(streams::KINECT_SKELETON.spec),
             )
             .context("opening kinect/skeleton")?;
         let screws = node.latest(
             &streams::VISION_SCREWS,
-            cell.budget_ns(streams::VISION_SCREWS.spec),
+            cell.config.staleness_budget_ns(streams::VISION_SCREWS.spec),
         )?;
         let status = node.latest(
             &streams::CONTROLLER_STATUS,

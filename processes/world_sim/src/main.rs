@@ -37,7 +37,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let cell = Process::start(&args.cell, "world_sim")?;
     let scenario: Scenario = config::load(&args.scenario)?;
     let watchdog_ns = cell
-        .budget_ns(streams::ROBOT_COMMAND.spec)
+        .config
+        .staleness_budget_ns(streams::ROBOT_COMMAND.spec)
         .context("robot/command has no staleness budget; the watchdog needs one")?;
     let world = WorldSim::new(&scenario, &cell.config, watchdog_ns)
         .with_context(|| format!("{}", args.scenario.display()))?;
@@ -47,9 +48,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let stall_ns = (cell.config.sim.stall_timeout_ms * 1e6) as u64;
     let mut owner = own_sim_clock(&cell, stall_ns)?;
     info!(scenario = %scenario.scenario.name, watchdog_ms = watchdog_ns as f64 / 1e6, clock = cell.clock.name(), "world_sim running");
-    let mut ready = true;
+    // Simulated time starts in the first step, once the process has said it is ready.
+    let mut first = true;
     cell.run_until_shutdown(None, || {
-        if std::mem::take(&mut ready) {
+        if std::mem::take(&mut first) {
             if let Some(owner) = owner.as_mut() {
                 robot.start_sim_time(owner, 3 * stall_ns)?;
             }

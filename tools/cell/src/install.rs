@@ -52,17 +52,8 @@ const ENVIRONMENT: (&str, &str) = deploy_file!("systemd/environment");
 const CONFIG: (&str, &str) = deploy_file!("config/cell.toml");
 const SCENARIO: (&str, &str) = deploy_file!("scenarios/three_screws.toml");
 
-/// The binaries a cell needs, found beside the `cell` binary.
-pub const BINARIES: [&str; 8] = [
-    "cell",
-    "cell-controller",
-    "cell-supervisor",
-    "cell-screw-vision",
-    "cell-camera",
-    "cell-kinect",
-    "cell-world-sim",
-    "cell-bridge",
-];
+// The binaries a cell needs, found beside the `cell` binary.
+use cell_runtime::man::BINARIES;
 
 fn write(root: &Path, relative: &str, text: &str) -> Result<()> {
     let path = root.join(relative);
